@@ -1,0 +1,105 @@
+"""EMOS's own hyperparameters in one place, validated before anything is built (thesis Table 6.1)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+UPDATE_STRATEGIES = ("worst", "best")
+REGRET_REFERENCES = ("ref_point", "ideal")
+UNCERTAINTY_MODES = ("objectives", "episodes")
+NOVELTY_NEIGHBOURS = ("population", "archive", "both")
+WEIGHT_STRATEGIES = ("random", "keep")
+
+
+def _check_rate(name: str, value: float, *, low_open: bool = False) -> None:
+    low = "(0" if low_open else "[0"
+    ok = (0.0 < value <= 1.0) if low_open else (0.0 <= value <= 1.0)
+    if not ok:
+        raise ValueError(f"{name} must lie in {low}, 1]; got {value!r}")
+
+
+def _check_choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ValueError(f"{name} must be one of {list(allowed)}; got {value!r}")
+
+
+def _check_int(name: str, value: int, low: int, high: int | None = None) -> None:
+    if isinstance(value, bool) or int(value) != value or value < low or (high is not None and value > high):
+        bound = f"[{low}, {high}]" if high is not None else f">= {low}"
+        raise ValueError(f"{name} must be an integer {bound}; got {value!r}")
+
+
+@dataclass(frozen=True)
+class EMOSConfig:
+    """EMOS hyperparameters; defaults are the thesis's final configuration (Table 6.1).
+
+    Attributes:
+        pop_size: number of MOPPO policies in the population (>= num_parents + num_offspring).
+        num_parents: parents of crossover, also the elites kept unchanged (>= 2).
+        num_offspring: children created per generation, each replacing one of the weakest
+            non-elite members (Algorithm 3 creates 1).
+        recombination_rate: probability in [0, 1] of two-point crossover; otherwise a parent is cloned.
+        base_mutation_rate: Gaussian noise scale in (0, 1]; the upper limit of the adaptive rate (4.3).
+        adaptive_mutation: rate = base / (1 + max(fitness, 0)) if True, else the base rate (4.3).
+        novelty_weight: static novelty weight omega in [0, 1] used when ``adaptive_novelty`` is False.
+        adaptive_novelty: omega = novelty_scale * exp(-step / total) if True (4.3).
+        novelty_scale: factor of the adaptive novelty weight, in [0, 1] (thesis: 0.8).
+        novelty_k: number of nearest neighbours of the novelty (>= 1; clipped to those available).
+        novelty_neighbours: neighbours from "population", "archive" or "both".
+        exploration_scale: factor of the exploration weight alpha, in [0, 1] (thesis: 0.8, 4.2).
+        update_strategy: "worst" updates the lowest selection score S, "best" the highest.
+        num_updates: policies updated by MOPPO per generation, in [1, pop_size].
+        regret_reference: "ref_point" (the hypervolume reference point, thesis formula and code) or
+            "ideal" (the ideal point of the current archive).
+        uncertainty_mode: "objectives" (variance across objectives, thesis) or "episodes"
+            (variance across evaluation episodes, averaged over objectives).
+        weight_strategy: weight of each MOPPO update: "random" draws a candidate of
+            ``generate_weights(delta_weight / 2)`` (thesis code), "keep" keeps the member's own weight.
+        num_eval_episodes: evaluation episodes per policy and evaluation (>= 1).
+        deterministic_eval: evaluate with the mean action (True) or a sampled action (False).
+    """
+
+    pop_size: int = 4
+    num_parents: int = 2
+    num_offspring: int = 1
+    recombination_rate: float = 0.8
+    base_mutation_rate: float = 0.05
+    adaptive_mutation: bool = True
+    novelty_weight: float = 0.8
+    adaptive_novelty: bool = True
+    novelty_scale: float = 0.8
+    novelty_k: int = 3
+    novelty_neighbours: str = "population"
+    exploration_scale: float = 0.8
+    update_strategy: str = "worst"
+    num_updates: int = 1
+    regret_reference: str = "ref_point"
+    uncertainty_mode: str = "objectives"
+    weight_strategy: str = "random"
+    num_eval_episodes: int = 5
+    deterministic_eval: bool = True
+
+    def __post_init__(self) -> None:
+        _check_int("num_parents", self.num_parents, 2)
+        _check_int("num_offspring", self.num_offspring, 1)
+        _check_int("pop_size", self.pop_size, self.num_parents + self.num_offspring)
+        _check_rate("recombination_rate", self.recombination_rate)
+        _check_rate("base_mutation_rate", self.base_mutation_rate, low_open=True)
+        _check_rate("novelty_weight", self.novelty_weight)
+        _check_rate("novelty_scale", self.novelty_scale)
+        _check_rate("exploration_scale", self.exploration_scale)
+        _check_int("novelty_k", self.novelty_k, 1)
+        _check_int("num_updates", self.num_updates, 1, self.pop_size)
+        _check_int("num_eval_episodes", self.num_eval_episodes, 1)
+        _check_choice("update_strategy", self.update_strategy, UPDATE_STRATEGIES)
+        _check_choice("regret_reference", self.regret_reference, REGRET_REFERENCES)
+        _check_choice("uncertainty_mode", self.uncertainty_mode, UNCERTAINTY_MODES)
+        _check_choice("novelty_neighbours", self.novelty_neighbours, NOVELTY_NEIGHBOURS)
+        _check_choice("weight_strategy", self.weight_strategy, WEIGHT_STRATEGIES)
+        if self.uncertainty_mode == "episodes" and self.num_eval_episodes < 2:
+            raise ValueError("num_eval_episodes must be >= 2 when uncertainty_mode='episodes'")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict of the configuration (for wandb and checkpoints)."""
+        return asdict(self)

@@ -1,0 +1,425 @@
+"""EMOS: Evolutionary Multi-Objective Selector as a subclass of morl-baselines' PGMORL (thesis ch. 4)."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import logging
+import os
+import time
+from dataclasses import dataclass, fields
+from typing import Any, List, Optional, Union
+
+import gymnasium as gym
+import mo_gymnasium as mo_gym
+import numpy as np
+import torch as th
+from morl_baselines.common.evaluation import log_all_multi_policy_metrics
+from morl_baselines.common.pareto import ParetoArchive
+from morl_baselines.common.performance_indicators import sparsity
+from morl_baselines.multi_policy.pgmorl.pgmorl import PGMORL
+from morl_baselines.single_policy.ser.mo_ppo import MOPPO
+from torch.nn.utils import parameters_to_vector, vector_to_parameters
+from tqdm.auto import tqdm
+
+from emos_plugin import evolution as ev
+from emos_plugin import selection as sel
+from emos_plugin.config import EMOSConfig
+from emos_plugin.evaluation import ObservationStats, act, evaluate_networks, training_obs_stats
+from emos_plugin.weights import candidate_weights, warmup_weights
+
+logger = logging.getLogger(__name__)
+SUPPORTED_REWARD_DIMS = (2, 3)
+
+
+@dataclass
+class ArchivedPolicy:
+    """A policy of the Pareto archive: a copy of its network and the observation statistics it was evaluated with.
+
+    Implements morl-baselines' ``MOPolicy.eval(obs, w)`` (deterministic mean action on the
+    normalized observation), so ``eval_mo`` / ``policy_evaluation_mo`` accept it directly.
+    """
+
+    network: th.nn.Module
+    obs_stats: ObservationStats
+    weights: np.ndarray
+    global_step: int
+    member: int
+
+    def eval(self, obs: np.ndarray, w: Optional[np.ndarray] = None) -> np.ndarray:
+        """Action (float32 array) for one raw observation."""
+        return act(self.network, self.obs_stats.transform(np.asarray(obs))[None])[0]
+
+
+@dataclass
+class EvolutionStep:
+    """What one call of :meth:`EMOS.evolve` did (thesis Algorithm 3)."""
+
+    parents: np.ndarray
+    replaced: np.ndarray
+    crossover: list
+    points: list
+    clone_of: list
+    mutation_rates: list
+
+
+class EMOS(PGMORL):
+    """Evolutionary Multi-Objective Selector (thesis chapter 4): PGMORL's warm-up, then generations of
+    regret/uncertainty selection (4.2) + MOPPO updates + one evolutionary step (4.3).
+
+    Every PGMORL constructor argument keeps its meaning (``pop_size`` defaults to the thesis's 4;
+    ``origin`` may be omitted, the arguments of PGMORL's prediction model are accepted and unused).
+    EMOS's own arguments are keyword-only and documented in :class:`emos_plugin.config.EMOSConfig`.
+    After :meth:`train`, ``archive`` (a ``ParetoArchive`` of :class:`ArchivedPolicy`) and ``agents``
+    (the MOPPO population) hold the result; ``evaluations`` (P, m) and ``fitness_values`` (P,) the
+    population's last evaluation and fitness.
+    """
+
+    def __init__(
+        self,
+        env_id: str,
+        origin: Optional[np.ndarray] = None,
+        num_envs: int = 4,
+        pop_size: int = 4,
+        warmup_iterations: int = 80,
+        steps_per_iteration: int = 2048,
+        evolutionary_iterations: int = 20,
+        num_weight_candidates: int = 7,
+        num_performance_buffer: int = 100,
+        performance_buffer_size: int = 2,
+        min_weight: float = 0.0,
+        max_weight: float = 1.0,
+        delta_weight: float = 0.2,
+        sparsity_coef: float = -1.0,
+        env=None,
+        gamma: float = 0.995,
+        project_name: str = "MORL-baselines",
+        experiment_name: str = "EMOS",
+        wandb_entity: Optional[str] = None,
+        seed: Optional[int] = None,
+        log: bool = True,
+        net_arch: List = [64, 64],
+        num_minibatches: int = 32,
+        update_epochs: int = 10,
+        learning_rate: float = 3e-4,
+        anneal_lr: bool = False,
+        clip_coef: float = 0.2,
+        ent_coef: float = 0.0,
+        vf_coef: float = 0.5,
+        clip_vloss: bool = True,
+        max_grad_norm: float = 0.5,
+        norm_adv: bool = True,
+        target_kl: Optional[float] = None,
+        gae: bool = True,
+        gae_lambda: float = 0.95,
+        device: Union[th.device, str] = "cpu",
+        group: Optional[str] = None,
+        *,
+        wandb_mode: Optional[str] = None,
+        wandb_dir: Optional[str] = None,
+        wandb_tags: Optional[List[str]] = None,
+        progress_bar: bool = True,
+        **emos_kwargs: Any,
+    ):
+        """Builds the population. Raises ``ValueError`` on bad input before anything is trained or logged.
+
+        Args (beyond PGMORL's):
+            wandb_mode: "online", "offline" or "disabled"; default: ``$WANDB_MODE`` or "offline".
+            wandb_dir: folder of the wandb run files (default: wandb's, ./wandb).
+            wandb_tags: tags of the wandb run.
+            progress_bar: show a tqdm bar over the environment steps.
+            **emos_kwargs: fields of :class:`EMOSConfig` (pop_size is PGMORL's argument above).
+        """
+        known = {f.name for f in fields(EMOSConfig)} - {"pop_size"}
+        unknown = set(emos_kwargs) - known
+        if unknown:
+            raise ValueError(f"unknown EMOS parameter(s) {sorted(unknown)}; allowed: {sorted(known)}")
+        self.config = EMOSConfig(pop_size=pop_size, **emos_kwargs)
+        for name, value in (("num_envs", num_envs), ("steps_per_iteration", steps_per_iteration),
+                            ("warmup_iterations", warmup_iterations), ("evolutionary_iterations", evolutionary_iterations),
+                            ("num_minibatches", num_minibatches), ("update_epochs", update_epochs)):
+            if int(value) != value or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1; got {value!r}")
+        if not 0.0 < gamma <= 1.0:
+            raise ValueError(f"gamma must lie in (0, 1]; got {gamma!r}")
+        if not 0.0 < delta_weight <= 1.0:
+            raise ValueError(f"delta_weight must lie in (0, 1]; got {delta_weight!r}")
+        if env is not None:
+            raise ValueError("env must be None: EMOS builds its vectorized MOPPO environments from env_id")
+        if wandb_mode not in (None, "online", "offline", "disabled"):
+            raise ValueError(f"wandb_mode must be one of ['online', 'offline', 'disabled']; got {wandb_mode!r}")
+        probe = mo_gym.make(env_id)
+        try:
+            if not isinstance(probe.action_space, gym.spaces.Box):
+                raise ValueError(f"EMOS needs a continuous (Box) action space; {env_id} has {probe.action_space}")
+            reward_dim = probe.unwrapped.reward_space.shape[0]
+        finally:
+            probe.close()
+        if reward_dim not in SUPPORTED_REWARD_DIMS:
+            raise ValueError(f"reward dimension must be one of {list(SUPPORTED_REWARD_DIMS)}; {env_id} has {reward_dim}")
+        origin = np.zeros(reward_dim) if origin is None else np.asarray(origin, dtype=np.float64)
+        if origin.shape != (reward_dim,):
+            raise ValueError(f"origin must have length {reward_dim} (the reward dimension); got shape {origin.shape}")
+
+        self._wandb_mode = wandb_mode or os.environ.get("WANDB_MODE", "offline")
+        self._wandb_dir, self._wandb_tags = wandb_dir, wandb_tags
+        self.progress_bar = progress_bar
+        if seed is not None:
+            th.manual_seed(seed)  # MOPPO's networks and action sampling draw from torch's global generator
+        # PGMORL's __init__ gives agent i the weight generate_weights(delta_weight)[i]; a grid fine
+        # enough for pop_size rows keeps it valid, the warm-up weights are set right after.
+        init_delta = min(delta_weight, 1.0 / pop_size)
+        with contextlib.redirect_stdout(io.StringIO()):
+            super().__init__(
+                env_id, origin, num_envs, pop_size, warmup_iterations, steps_per_iteration, evolutionary_iterations,
+                num_weight_candidates, num_performance_buffer, performance_buffer_size, min_weight, max_weight,
+                init_delta, sparsity_coef, None, gamma, project_name, experiment_name, wandb_entity, seed, log,
+                net_arch, num_minibatches, update_epochs, learning_rate, anneal_lr, clip_coef, ent_coef, vf_coef,
+                clip_vloss, max_grad_norm, norm_adv, target_kl, gae, gae_lambda, device, group,
+            )
+        self.delta_weight = delta_weight
+        self.predictor = None  # PGMORL's prediction model is not used by EMOS (thesis 4.1)
+        self.origin = origin
+        for agent, w in zip(self.agents, warmup_weights(pop_size, self.reward_dim)):
+            self._set_weight(agent, w)
+        self.evaluations = np.zeros((pop_size, self.reward_dim))
+        self.episode_returns = np.zeros((pop_size, self.config.num_eval_episodes, self.reward_dim))
+        self.fitness_values = np.zeros(pop_size)
+        self.generation = 0
+        self.history: list[dict] = []
+
+    # ----------------------------------------------------------------- configuration & logging
+    def get_config(self) -> dict:
+        """PGMORL's configuration plus EMOS's own (logged to wandb)."""
+        conf = super().get_config()
+        conf.update({f"emos_{k}": v for k, v in self.config.to_dict().items()})
+        return conf
+
+    def setup_wandb(self, project_name: str, experiment_name: str, entity: Optional[str] = None,
+                    group: Optional[str] = None, mode: Optional[str] = None) -> None:
+        """wandb run in ``wandb_mode`` (offline by default: no login, no network)."""
+        import wandb
+
+        self.experiment_name = experiment_name
+        self.full_experiment_name = f"{self.env_id}__{experiment_name}__{self.seed}__{int(time.time())}"
+        wandb.init(project=project_name, entity=entity, config=self.get_config(), name=self.full_experiment_name,
+                   group=group, mode=mode or self._wandb_mode, dir=self._wandb_dir, tags=self._wandb_tags,
+                   reinit="finish_previous")
+        wandb.define_metric("*", step_metric="global_step")
+
+    @staticmethod
+    def _set_weight(agent: MOPPO, weight: np.ndarray) -> None:
+        w = np.asarray(weight, dtype=np.float32)
+        agent.change_weights(w)
+        agent.np_weights = w  # MOPPO.change_weights leaves np_weights stale
+
+    # ----------------------------------------------------------------- evaluation
+    def obs_stats(self) -> ObservationStats:
+        """Frozen copy of the population's training observation statistics (shared by all members)."""
+        return training_obs_stats(self.env)
+
+    def evaluate_members(self, members: Optional[List[int]] = None) -> np.ndarray:
+        """Evaluate members (all by default) with frozen training statistics; updates ``evaluations``."""
+        members = list(range(len(self.agents))) if members is None else list(members)
+        stats = self.obs_stats()
+        seed = (self.seed or 0) + 10_000 * (self.generation + 1)
+        returns = evaluate_networks([self.agents[i].networks for i in members], self.env_id, stats,
+                                    self.config.num_eval_episodes, self.gamma, seed, self.config.deterministic_eval)
+        for row, i in enumerate(members):
+            self.episode_returns[i] = returns[row]
+            self.evaluations[i] = returns[row].mean(axis=0)
+            agent = self.agents[i]
+            self.archive.add(ArchivedPolicy(agent.networks, stats, agent.np_weights.copy(), self.global_step, i),
+                             self.evaluations[i].copy())
+        return self.evaluations[members]
+
+    # ----------------------------------------------------------------- selection & evolution
+    def _regret_reference(self, ref_point: np.ndarray) -> np.ndarray:
+        if self.config.regret_reference == "ideal":
+            return sel.ideal_point(np.vstack([self.evaluations, *self.archive.evaluations]))
+        return ref_point
+
+    def compute_fitness(self, total_timesteps: int) -> np.ndarray:
+        """Novelty, novelty weight and fitness of every member (4.3); updates ``fitness_values``."""
+        cfg = self.config
+        if cfg.novelty_neighbours == "population":
+            nov = ev.novelty(self.evaluations, cfg.novelty_k)
+        else:
+            pool = list(self.archive.evaluations)
+            if cfg.novelty_neighbours == "both":
+                pool += list(self.evaluations)
+            nov = ev.novelty(self.evaluations, cfg.novelty_k, np.array(pool))
+        omega = ev.novelty_weight(self.global_step, total_timesteps, cfg.novelty_scale) if cfg.adaptive_novelty \
+            else cfg.novelty_weight
+        self.novelty_values, self.omega = nov, omega
+        self.fitness_values = ev.fitness(self.evaluations, nov, omega)
+        return self.fitness_values
+
+    def evolve(self) -> EvolutionStep:
+        """One evolutionary step on ``agents`` and ``fitness_values`` (Algorithm 3).
+
+        Parents (= elites) are the ``num_parents`` fittest members and stay bit-identical. Each
+        child is a two-point crossover of a parent pair (probability ``recombination_rate``) or a
+        clone of one of them, mutated with the adaptive rate of its parents' mean fitness, and
+        overwrites one of the weakest non-elite members in place (its optimizer state is reset).
+        """
+        cfg, rng = self.config, self.np_random
+        parents = ev.select_parents(self.fitness_values, cfg.num_parents)
+        replaced = ev.select_weakest(self.fitness_values, parents, cfg.num_offspring)
+        step = EvolutionStep(parents, replaced, [], [], [], [])
+        for slot in replaced:
+            pair = parents[:2] if cfg.num_parents == 2 else rng.choice(parents, size=2, replace=False)
+            a, b = (parameters_to_vector(self.agents[i].networks.parameters()) for i in pair)
+            child, info = ev.recombine(a, b, cfg.recombination_rate, rng)
+            # Fitness of the child before it is evaluated: its parents' mean (the thesis's code uses
+            # the fitness of the slot; the child is not yet evaluated there either).
+            rate = ev.mutation_rate(float(np.mean(self.fitness_values[pair])), cfg.base_mutation_rate) \
+                if cfg.adaptive_mutation else cfg.base_mutation_rate
+            child = ev.mutate(child, rate, rng)
+            target = self.agents[slot]
+            with th.no_grad():
+                vector_to_parameters(child, target.networks.parameters())
+            target.optimizer = th.optim.Adam(target.networks.parameters(), lr=self.learning_rate, eps=1e-5)
+            step.crossover.append(info["crossover"])
+            step.points.append(info["points"])
+            step.clone_of.append(None if info["clone_of"] is None else int(pair[info["clone_of"]]))
+            step.mutation_rates.append(float(rate))
+        return step
+
+    # ----------------------------------------------------------------- training
+    def warmup_steps_needed(self) -> int:
+        """Environment steps of the warm-up: warmup_iterations * pop_size * num_envs * steps_per_iteration."""
+        return self.warmup_iterations * self.pop_size * self.num_envs * self.steps_per_iteration
+
+    def _train_agent(self, i: int, iteration: int, max_iterations: int) -> None:
+        agent = self.agents[i]
+        agent.global_step = self.global_step
+        with contextlib.redirect_stdout(io.StringIO()):  # MOPPO.train prints its SPS
+            agent.train(self.start_time, iteration, max_iterations)
+        self.global_step += self.steps_per_iteration * self.num_envs
+        if self._bar is not None:
+            self._bar.update(self.steps_per_iteration * self.num_envs)
+
+    def _log_metrics(self, ref_point: np.ndarray, known_pareto_front, extra: dict) -> None:
+        front = list(self.archive.evaluations)
+        record = {"global_step": self.global_step, "generation": self.generation,
+                  "front": np.array(front).tolist(), "evaluations": self.evaluations.tolist(), **extra}
+        self.history.append(record)
+        if not self.log:
+            return
+        import wandb
+
+        log_all_multi_policy_metrics(front, ref_point, self.reward_dim, self.global_step,
+                                     self.num_eval_weights_for_eval, known_pareto_front)
+        wandb.log({"eval/sparsity": sparsity(front), "global_step": self.global_step,
+                   **{f"emos/{k}": v for k, v in extra.items() if np.isscalar(v)}})
+
+    def check_train_args(self, total_timesteps: int, ref_point: np.ndarray) -> np.ndarray:
+        """Validate :meth:`train`'s arguments; returns ``ref_point`` as an array."""
+        ref = np.asarray(ref_point, dtype=np.float64)
+        if ref.shape != (self.reward_dim,):
+            raise ValueError(f"ref_point must have length {self.reward_dim} (the reward dimension); got shape {ref.shape}")
+        need = self.warmup_steps_needed()
+        if int(total_timesteps) != total_timesteps or total_timesteps < need:
+            raise ValueError(
+                f"total_timesteps must be >= {need} for the warm-up (warmup_iterations={self.warmup_iterations} x "
+                f"pop_size={self.pop_size} x num_envs={self.num_envs} x steps_per_iteration={self.steps_per_iteration}); "
+                f"got {total_timesteps!r}")
+        return ref
+
+    def train(
+        self,
+        total_timesteps: int,
+        eval_env: Optional[gym.Env] = None,
+        ref_point: Optional[np.ndarray] = None,
+        known_pareto_front: Optional[List[np.ndarray]] = None,
+        num_eval_weights_for_eval: int = 50,
+    ) -> None:
+        """Warm-up, then generations until ``total_timesteps`` environment steps (Algorithm 1).
+
+        Args:
+            total_timesteps: environment steps over the whole population (>= :meth:`warmup_steps_needed`).
+            eval_env: only its id is used (must match ``env_id``); policies are evaluated on fresh
+                ``mo_gym.make`` copies with raw rewards and frozen training observation statistics.
+            ref_point: hypervolume reference point, length = reward dimension (also the regret reference r).
+            known_pareto_front: for IGD/MUL logging, as in PGMORL.
+            num_eval_weights_for_eval: weights of the EUM (>= 1).
+        """
+        if ref_point is None:
+            raise ValueError("ref_point is required (length = reward dimension)")
+        ref = self.check_train_args(total_timesteps, ref_point)
+        if eval_env is not None and eval_env.spec is not None and eval_env.spec.id != self.env_id:
+            raise ValueError(f"eval_env must be an instance of {self.env_id}; got {eval_env.spec.id}")
+        if num_eval_weights_for_eval < 1:
+            raise ValueError(f"num_eval_weights_for_eval must be >= 1; got {num_eval_weights_for_eval}")
+        self.num_eval_weights_for_eval = num_eval_weights_for_eval
+        self.total_timesteps = int(total_timesteps)
+        if self.log:
+            self.register_additional_config({"total_timesteps": total_timesteps, "ref_point": ref.tolist(),
+                                             "known_front": known_pareto_front,
+                                             "num_eval_weights_for_eval": num_eval_weights_for_eval})
+        batch = self.steps_per_iteration * self.num_envs
+        max_iterations = max(1, total_timesteps // batch)
+        self.start_time = time.time()
+        self._bar = tqdm(total=total_timesteps, unit="step", desc="EMOS", disable=not self.progress_bar)
+        try:
+            self.evaluate_members()
+            self._log_metrics(ref, known_pareto_front, {"phase": 0})
+            for it in range(self.warmup_iterations):
+                for i in range(self.pop_size):
+                    self._train_agent(i, it, max_iterations)
+            self.evaluate_members()
+            self.compute_fitness(total_timesteps)
+            self._log_metrics(ref, known_pareto_front, {"phase": 1})
+            logger.info("warm-up done at step %d; front %s", self.global_step, np.round(self.archive.evaluations, 1))
+            while self.global_step + batch * self.config.num_updates <= total_timesteps:
+                self.run_generation(ref, known_pareto_front)
+        finally:
+            self._bar.close()
+            self._bar = None
+        self.env.close()
+        if self.log:
+            self.close_wandb()
+
+    def run_generation(self, ref_point: np.ndarray, known_pareto_front=None) -> dict:
+        """One generation: select (4.2), update by MOPPO, evaluate, fitness and evolve (4.3), evaluate children."""
+        cfg, T = self.config, self.total_timesteps
+        batch = self.steps_per_iteration * self.num_envs
+        self.generation += 1
+        unc = sel.episode_uncertainty(self.episode_returns) if cfg.uncertainty_mode == "episodes" else None
+        reference = self._regret_reference(ref_point)
+        scores = sel.selection_scores(self.evaluations, reference, self.global_step, T, cfg.exploration_scale, unc)
+        selected = sel.select_policies(scores, cfg.update_strategy, cfg.num_updates)
+        regrets = sel.regret(self.evaluations, reference)
+        uncert = sel.uncertainty(self.evaluations) if unc is None else unc
+        alpha = sel.exploration_weight(self.global_step, T, cfg.exploration_scale)
+        if cfg.weight_strategy == "random":
+            pool = candidate_weights(self.delta_weight, self.reward_dim)
+            for i in selected:
+                self._set_weight(self.agents[i], pool[self.np_random.integers(len(pool))])
+        remaining = (T - self.global_step) // (batch * len(selected))
+        iterations = int(min(self.evolutionary_iterations, remaining))
+        base_iter = self.warmup_iterations + (self.generation - 1) * self.evolutionary_iterations
+        for it in range(iterations):
+            for i in selected:
+                self._train_agent(int(i), base_iter + it, T // batch)
+        self.evaluate_members()
+        self.compute_fitness(T)
+        step = self.evolve()
+        self.evaluate_members(step.replaced.tolist())
+        extra = {
+            "selected": int(selected[0]), "selected_all": selected.tolist(),
+            "selected_weight": self.agents[int(selected[0])].np_weights.tolist(),
+            "regret": float(regrets[selected[0]]), "uncertainty": float(uncert[selected[0]]),
+            "alpha": alpha, "beta": 1.0 - alpha, "omega": self.omega,
+            "novelty": float(self.novelty_values[selected[0]]), "fitness_max": float(self.fitness_values.max()),
+            "fitness_min": float(self.fitness_values.min()), "mutation_rate": step.mutation_rates[0],
+            "crossover": int(step.crossover[0]), "replaced": int(step.replaced[0]),
+            "parents": step.parents.tolist(), "generation": self.generation,
+        }
+        self._log_metrics(ref_point, known_pareto_front, extra)
+        logger.info("generation %d step %d: updated %s, replaced %s (%s)", self.generation, self.global_step,
+                    selected.tolist(), step.replaced.tolist(), "crossover" if step.crossover[0] else "clone")
+        return extra
+
+    _bar = None

@@ -1,0 +1,126 @@
+"""Evolutionary operators of EMOS (thesis section 4.3, Algorithm 3).
+
+Pure functions over numpy arrays (objective space) and flat 1-D torch parameter vectors.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+
+def novelty(evaluations: np.ndarray, k: int, neighbours: np.ndarray | None = None) -> np.ndarray:
+    """Novelty = mean Euclidean distance to the k nearest neighbours in objective space (4.3); shape (P,).
+
+    Without ``neighbours`` each policy's neighbours are the other rows of ``evaluations``. With
+    ``neighbours`` (an (N, m) array, e.g. the archive) points equal to the policy's own
+    evaluation are not counted as neighbours. ``k`` is clipped to the number of neighbours;
+    a policy without neighbours has novelty 0.
+    """
+    e = np.asarray(evaluations, dtype=np.float64)
+    if e.ndim != 2:
+        raise ValueError(f"evaluations must be a (P, m) array; got shape {e.shape}")
+    if isinstance(k, bool) or int(k) != k or k < 1:
+        raise ValueError(f"k must be an integer >= 1; got {k!r}")
+    pool = e if neighbours is None else np.asarray(neighbours, dtype=np.float64).reshape(-1, e.shape[1])
+    dist = np.linalg.norm(e[:, None, :] - pool[None, :, :], axis=2)
+    if neighbours is None:
+        np.fill_diagonal(dist, np.inf)
+    else:
+        dist[dist == 0.0] = np.inf
+    out = np.zeros(len(e))
+    for i, row in enumerate(dist):
+        finite = np.sort(row[np.isfinite(row)])
+        if finite.size:
+            out[i] = finite[: int(k)].mean()
+    return out
+
+
+def novelty_weight(global_step: int, total_timesteps: int, scale: float = 0.8) -> float:
+    """Adaptive novelty weight omega = scale * exp(-global_step / total_timesteps) (4.3)."""
+    if total_timesteps <= 0:
+        raise ValueError(f"total_timesteps must be > 0; got {total_timesteps}")
+    return float(scale * np.exp(-global_step / total_timesteps))
+
+
+def fitness(evaluations: np.ndarray, novelty: np.ndarray, weight: float) -> np.ndarray:
+    """fitness = (1 - omega) * sum(e) + omega * novelty (4.3, fitness equation); shape (P,)."""
+    if not 0.0 <= weight <= 1.0:
+        raise ValueError(f"weight must lie in [0, 1]; got {weight!r}")
+    e = np.asarray(evaluations, dtype=np.float64)
+    return (1.0 - weight) * e.sum(axis=1) + weight * np.asarray(novelty, dtype=np.float64)
+
+
+def mutation_rate(fitness: float | np.ndarray, base_rate: float) -> float | np.ndarray:
+    """Adaptive rate m = base / (1 + max(fitness, 0)) (4.3, with negative fitness clamped to 0).
+
+    Equal to the thesis's base / (1 + fitness) for fitness >= 0; for negative fitness (where the
+    thesis formula exceeds the base rate, is undefined at -1 and negative below) it is the base
+    rate. Always finite and in (0, base_rate].
+    """
+    if not base_rate > 0:
+        raise ValueError(f"base_rate must be > 0; got {base_rate!r}")
+    f = np.asarray(fitness, dtype=np.float64)
+    if not np.all(np.isfinite(f)):
+        raise ValueError(f"fitness must be finite; got {fitness!r}")
+    m = base_rate / (1.0 + np.maximum(f, 0.0))
+    return float(m) if m.ndim == 0 else m
+
+
+def select_parents(fitness: np.ndarray, num_parents: int) -> np.ndarray:
+    """Indices of the ``num_parents`` fittest policies, fittest first (Algorithm 3, SELECT parents)."""
+    f = np.asarray(fitness, dtype=np.float64)
+    if not 1 <= num_parents <= len(f):
+        raise ValueError(f"num_parents must lie in [1, {len(f)}]; got {num_parents}")
+    return np.argsort(-f, kind="stable")[:num_parents]
+
+
+def select_weakest(fitness: np.ndarray, exclude: np.ndarray, n: int = 1) -> np.ndarray:
+    """Indices of the ``n`` least fit policies outside ``exclude`` (Algorithm 3, REPLACE weakest)."""
+    f = np.asarray(fitness, dtype=np.float64).copy()
+    f[np.asarray(exclude, dtype=int)] = np.inf
+    candidates = int(np.isfinite(f).sum())
+    if not 1 <= n <= candidates:
+        raise ValueError(f"n must lie in [1, {candidates}]; got {n}")
+    return np.argsort(f, kind="stable")[:n]
+
+
+def crossover_points(length: int, rng: np.random.Generator) -> tuple[int, int]:
+    """Two sorted, distinct cut indices in [1, length - 1] for :func:`two_point_crossover` (Algorithm 3)."""
+    if length < 3:
+        raise ValueError(f"length must be >= 3 for two cut points; got {length}")
+    i1, i2 = sorted(rng.choice(np.arange(1, length), size=2, replace=False).tolist())
+    return int(i1), int(i2)
+
+
+def two_point_crossover(a: torch.Tensor, b: torch.Tensor, points: tuple[int, int]) -> torch.Tensor:
+    """Child = a[:i1] + b[i1:i2] + a[i2:] of two flat parameter vectors (Algorithm 3, RECOMBINE)."""
+    if a.ndim != 1 or a.shape != b.shape:
+        raise ValueError(f"a and b must be 1-D tensors of equal length; got {tuple(a.shape)}, {tuple(b.shape)}")
+    i1, i2 = int(points[0]), int(points[1])
+    if not 0 <= i1 <= i2 <= a.numel():
+        raise ValueError(f"points must satisfy 0 <= i1 <= i2 <= {a.numel()}; got {points}")
+    child = a.detach().clone()
+    child[i1:i2] = b.detach()[i1:i2]
+    return child
+
+
+def recombine(
+    a: torch.Tensor, b: torch.Tensor, rate: float, rng: np.random.Generator
+) -> tuple[torch.Tensor, dict]:
+    """Two-point crossover with probability ``rate``, else a 50/50 clone of a parent (Algorithm 3)."""
+    if not 0.0 <= rate <= 1.0:
+        raise ValueError(f"rate must lie in [0, 1]; got {rate!r}")
+    if rng.random() < rate:
+        points = crossover_points(a.numel(), rng)
+        return two_point_crossover(a, b, points), {"crossover": True, "points": points, "clone_of": None}
+    which = int(rng.integers(2))
+    return (a if which == 0 else b).detach().clone(), {"crossover": False, "points": None, "clone_of": which}
+
+
+def mutate(params: torch.Tensor, rate: float, rng: np.random.Generator) -> torch.Tensor:
+    """theta + m * N(0, 1) for every parameter theta (Algorithm 3, MUTATE); returns a new tensor."""
+    if not rate >= 0 or not np.isfinite(rate):
+        raise ValueError(f"rate must be finite and >= 0; got {rate!r}")
+    noise = torch.from_numpy(rng.standard_normal(params.numel())).to(params.dtype).reshape(params.shape)
+    return params.detach() + rate * noise
