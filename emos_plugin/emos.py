@@ -8,7 +8,7 @@ import logging
 import os
 import time
 from dataclasses import dataclass, fields
-from typing import Any, List, Optional, Union
+from typing import Any, Callable, List, Optional, Union
 
 import gymnasium as gym
 import mo_gymnasium as mo_gym
@@ -334,6 +334,7 @@ class EMOS(PGMORL):
         ref_point: Optional[np.ndarray] = None,
         known_pareto_front: Optional[List[np.ndarray]] = None,
         num_eval_weights_for_eval: int = 50,
+        callback: Optional[Callable[["EMOS"], Optional[bool]]] = None,
     ) -> None:
         """Warm-up, then generations until ``total_timesteps`` environment steps (Algorithm 1).
 
@@ -344,6 +345,8 @@ class EMOS(PGMORL):
             ref_point: hypervolume reference point, length = reward dimension (also the regret reference r).
             known_pareto_front: for IGD/MUL logging, as in PGMORL.
             num_eval_weights_for_eval: weights of the EUM (>= 1).
+            callback: called as ``callback(self)`` after every warm-up iteration (``self.generation == 0``)
+                and every generation; returning True stops training cleanly (e.g. a wall-clock budget).
         """
         if ref_point is None:
             raise ValueError("ref_point is required (length = reward dimension)")
@@ -365,15 +368,20 @@ class EMOS(PGMORL):
         try:
             self.evaluate_members()
             self._log_metrics(ref, known_pareto_front, {"phase": 0})
+            stop = False
             for it in range(self.warmup_iterations):
                 for i in range(self.pop_size):
                     self._train_agent(i, it, max_iterations)
+                if callback is not None and callback(self):
+                    stop = True
+                    break
             self.evaluate_members()
             self.compute_fitness(total_timesteps)
             self._log_metrics(ref, known_pareto_front, {"phase": 1})
             logger.info("warm-up done at step %d; front %s", self.global_step, np.round(self.archive.evaluations, 1))
-            while self.global_step + batch * self.config.num_updates <= total_timesteps:
+            while not stop and self.global_step + batch * self.config.num_updates <= total_timesteps:
                 self.run_generation(ref, known_pareto_front)
+                stop = bool(callback is not None and callback(self))
         finally:
             self._bar.close()
             self._bar = None
