@@ -34,7 +34,8 @@ SUPPORTED_REWARD_DIMS = (2, 3)
 
 @dataclass
 class ArchivedPolicy:
-    """A policy of the Pareto archive: a copy of its network and the observation statistics it was evaluated with.
+    """A policy of the Pareto archive: a copy of its network, the observation statistics it was evaluated with
+    and the discount factor of the run.
 
     Implements morl-baselines' ``MOPolicy.eval(obs, w)`` (deterministic mean action on the
     normalized observation), so ``eval_mo`` / ``policy_evaluation_mo`` accept it directly.
@@ -45,6 +46,7 @@ class ArchivedPolicy:
     weights: np.ndarray
     global_step: int
     member: int
+    gamma: float = 0.99
 
     def eval(self, obs: np.ndarray, w: Optional[np.ndarray] = None) -> np.ndarray:
         """Action (float32 array) for one raw observation."""
@@ -229,7 +231,7 @@ class EMOS(PGMORL):
             self.episode_returns[i] = returns[row]
             self.evaluations[i] = returns[row].mean(axis=0)
             agent = self.agents[i]
-            self.archive.add(ArchivedPolicy(agent.networks, stats, agent.np_weights.copy(), self.global_step, i),
+            self.archive.add(ArchivedPolicy(agent.networks, stats, agent.np_weights.copy(), self.global_step, i, self.gamma),
                              self.evaluations[i].copy())
         return self.evaluations[members]
 

@@ -1,0 +1,31 @@
+"""Shared test fixtures: no wandb network, small CPU-friendly EMOS configurations."""
+
+import os
+
+os.environ.setdefault("WANDB_MODE", "disabled")
+os.environ.setdefault("WANDB_SILENT", "true")
+
+import numpy as np
+import pytest
+import torch
+
+torch.set_num_threads(1)
+
+TINY = dict(num_envs=2, steps_per_iteration=128, warmup_iterations=1, evolutionary_iterations=1,
+            num_minibatches=4, update_epochs=2, log=False, progress_bar=False)
+
+
+def tiny_budget(agent, generations: int) -> int:
+    """Steps for the warm-up plus ``generations`` generations of a TINY agent."""
+    batch = agent.num_envs * agent.steps_per_iteration
+    return agent.warmup_steps_needed() + generations * batch * agent.evolutionary_iterations * agent.config.num_updates
+
+
+@pytest.fixture
+def tiny_kwargs():
+    return dict(TINY)
+
+
+@pytest.fixture
+def ref2():
+    return np.array([-100.0, -100.0])
