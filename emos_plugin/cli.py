@@ -62,7 +62,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     summary = {"env": args.env, "seed": args.seed, "global_step": agent.global_step, "generations": agent.generation,
                "hypervolume": hypervolume(ref, list(front)), "sparsity": sparsity(list(front)),
                "eum": expected_utility(list(front), equally_spaced_weights(agent.reward_dim, 50)),
-               "cardinality": cardinality(list(front)), "front": front.tolist(), "config": agent.get_config()}
+               "cardinality": cardinality(list(front)), "front": front.tolist(),
+               "seconds": {k: round(v, 1) for k, v in agent.timings.items()}, "config": agent.get_config()}
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
     logger.info("front written to %s (hypervolume %.1f, EUM %.2f)", out / "front.png", summary["hypervolume"], summary["eum"])
     return 0
