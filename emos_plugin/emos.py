@@ -189,6 +189,7 @@ class EMOS(PGMORL):
         self.fitness_values = np.zeros(pop_size)
         self.generation = 0
         self.history: list[dict] = []
+        self.timings = {"train": 0.0, "eval": 0.0, "evolve": 0.0}  # wall-clock seconds per phase
 
     # ----------------------------------------------------------------- configuration & logging
     def get_config(self) -> dict:
@@ -215,6 +216,27 @@ class EMOS(PGMORL):
         agent.change_weights(w)
         agent.np_weights = w  # MOPPO.change_weights leaves np_weights stale
 
+    # ----------------------------------------------------------------- persistence
+    def save(self, path: Union[str, os.PathLike]) -> "os.PathLike":
+        """Write the whole state (networks, optimizers, statistics, config, random states) atomically to ``path``.
+
+        The file holds only tensors and plain values; see :mod:`emos_plugin.persistence`.
+        """
+        from emos_plugin.persistence import save_checkpoint
+
+        return save_checkpoint(self, path)
+
+    @classmethod
+    def load(cls, path: Union[str, os.PathLike], **overrides: Any) -> "EMOS":
+        """Rebuild an EMOS from :meth:`save`'s file (or a checkpoint folder); ``overrides`` replace constructor args.
+
+        Loads with ``torch.load(weights_only=True)``; a file that would unpickle objects raises
+        :class:`emos_plugin.persistence.UnsafeCheckpointError`. Logging is off unless ``log=True``.
+        """
+        from emos_plugin.persistence import load_checkpoint
+
+        return load_checkpoint(path, **overrides)
+
     # ----------------------------------------------------------------- evaluation
     def obs_stats(self) -> ObservationStats:
         """Frozen copy of the population's training observation statistics (shared by all members)."""
@@ -223,6 +245,7 @@ class EMOS(PGMORL):
     def evaluate_members(self, members: Optional[List[int]] = None) -> np.ndarray:
         """Evaluate members (all by default) with frozen training statistics; updates ``evaluations``."""
         members = list(range(len(self.agents))) if members is None else list(members)
+        t0 = time.perf_counter()
         stats = self.obs_stats()
         seed = (self.seed or 0) + 10_000 * (self.generation + 1)
         returns = evaluate_networks([self.agents[i].networks for i in members], self.env_id, stats,
@@ -233,6 +256,7 @@ class EMOS(PGMORL):
             agent = self.agents[i]
             self.archive.add(ArchivedPolicy(agent.networks, stats, agent.np_weights.copy(), self.global_step, i, self.gamma),
                              self.evaluations[i].copy())
+        self.timings["eval"] += time.perf_counter() - t0
         return self.evaluations[members]
 
     # ----------------------------------------------------------------- selection & evolution
@@ -296,8 +320,10 @@ class EMOS(PGMORL):
     def _train_agent(self, i: int, iteration: int, max_iterations: int) -> None:
         agent = self.agents[i]
         agent.global_step = self.global_step
+        t0 = time.perf_counter()
         with contextlib.redirect_stdout(io.StringIO()):  # MOPPO.train prints its SPS
             agent.train(self.start_time, iteration, max_iterations)
+        self.timings["train"] += time.perf_counter() - t0
         self.global_step += self.steps_per_iteration * self.num_envs
         if self._bar is not None:
             self._bar.update(self.steps_per_iteration * self.num_envs)
@@ -337,6 +363,10 @@ class EMOS(PGMORL):
         known_pareto_front: Optional[List[np.ndarray]] = None,
         num_eval_weights_for_eval: int = 50,
         callback: Optional[Callable[["EMOS"], Optional[bool]]] = None,
+        *,
+        checkpoint_dir: Optional[Union[str, os.PathLike]] = None,
+        checkpoint_every: int = 1,
+        resume: Union[bool, str, os.PathLike] = False,
     ) -> None:
         """Warm-up, then generations until ``total_timesteps`` environment steps (Algorithm 1).
 
@@ -349,7 +379,13 @@ class EMOS(PGMORL):
             num_eval_weights_for_eval: weights of the EUM (>= 1).
             callback: called as ``callback(self)`` after every warm-up iteration (``self.generation == 0``)
                 and every generation; returning True stops training cleanly (e.g. a wall-clock budget).
+            checkpoint_dir: folder of ``latest.pt``, written atomically after every ``checkpoint_every``
+                warm-up iterations and generations and at the end (see :mod:`emos_plugin.persistence`).
+            checkpoint_every: checkpoint interval in warm-up iterations / generations (>= 1).
+            resume: True continues from ``checkpoint_dir/latest.pt`` when it exists (else starts fresh);
+                a checkpoint path continues from that file; the run then ends as the uninterrupted one.
         """
+        from emos_plugin import persistence
         if ref_point is None:
             raise ValueError("ref_point is required (length = reward dimension)")
         ref = self.check_train_args(total_timesteps, ref_point)
@@ -358,6 +394,9 @@ class EMOS(PGMORL):
         if num_eval_weights_for_eval < 1:
             raise ValueError(f"num_eval_weights_for_eval must be >= 1; got {num_eval_weights_for_eval}")
         self.num_eval_weights_for_eval = num_eval_weights_for_eval
+        checkpointer = persistence.Checkpointer(checkpoint_dir, checkpoint_every)
+        resumed = persistence.resume_into(self, resume, checkpoint_dir)
+        self.warmup_done = self.warmup_done if resumed else 0
         self.total_timesteps = int(total_timesteps)
         if self.log:
             self.register_additional_config({"total_timesteps": total_timesteps, "ref_point": ref.tolist(),
@@ -366,24 +405,31 @@ class EMOS(PGMORL):
         batch = self.steps_per_iteration * self.num_envs
         max_iterations = max(1, total_timesteps // batch)
         self.start_time = time.time()
-        self._bar = tqdm(total=total_timesteps, unit="step", desc="EMOS", disable=not self.progress_bar)
+        self._bar = tqdm(total=total_timesteps, initial=self.global_step, unit="step", desc="EMOS",
+                         disable=not self.progress_bar)
         try:
-            self.evaluate_members()
-            self._log_metrics(ref, known_pareto_front, {"phase": 0})
+            if not resumed:
+                self.evaluate_members()
+                self._log_metrics(ref, known_pareto_front, {"phase": 0})
             stop = False
-            for it in range(self.warmup_iterations):
+            for it in range(self.warmup_done, self.warmup_iterations):
                 for i in range(self.pop_size):
                     self._train_agent(i, it, max_iterations)
+                self.warmup_done = it + 1
+                checkpointer.step(self, self.warmup_done)
                 if callback is not None and callback(self):
                     stop = True
                     break
-            self.evaluate_members()
-            self.compute_fitness(total_timesteps)
-            self._log_metrics(ref, known_pareto_front, {"phase": 1})
-            logger.info("warm-up done at step %d; front %s", self.global_step, np.round(self.archive.evaluations, 1))
+            if self.generation == 0:  # a checkpoint of a later generation has this step behind it
+                self.evaluate_members()
+                self.compute_fitness(total_timesteps)
+                self._log_metrics(ref, known_pareto_front, {"phase": 1})
+                logger.info("warm-up done at step %d; front %s", self.global_step, np.round(self.archive.evaluations, 1))
             while not stop and self.global_step + batch * self.config.num_updates <= total_timesteps:
                 self.run_generation(ref, known_pareto_front)
+                checkpointer.step(self, self.generation)
                 stop = bool(callback is not None and callback(self))
+            checkpointer.step(self, 0, force=True)
         finally:
             self._bar.close()
             self._bar = None
@@ -415,7 +461,9 @@ class EMOS(PGMORL):
                 self._train_agent(int(i), base_iter + it, T // batch)
         self.evaluate_members()
         self.compute_fitness(T)
+        t0 = time.perf_counter()
         step = self.evolve()
+        self.timings["evolve"] += time.perf_counter() - t0
         self.evaluate_members(step.replaced.tolist())
         extra = {
             "selected": int(selected[0]), "selected_all": selected.tolist(),
@@ -426,6 +474,7 @@ class EMOS(PGMORL):
             "fitness_min": float(self.fitness_values.min()), "mutation_rate": step.mutation_rates[0],
             "crossover": int(step.crossover[0]), "replaced": int(step.replaced[0]),
             "parents": step.parents.tolist(), "generation": self.generation,
+            **{f"seconds_{k}": v for k, v in self.timings.items()},
         }
         self._log_metrics(ref_point, known_pareto_front, extra)
         logger.info("generation %d step %d: updated %s, replaced %s (%s)", self.generation, self.global_step,
