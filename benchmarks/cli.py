@@ -1,0 +1,141 @@
+"""Command line: ``python -m benchmarks run ...`` and ``python -m benchmarks report DIR``."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from benchmarks.config import ALGORITHMS, parse_overrides, resolve_algo, resolve_env
+
+logger = logging.getLogger("benchmarks")
+DEFAULT_EVAL_POINTS = 5
+
+
+def _positive(kind):
+    def parse(text: str):
+        value = kind(text)
+        if value <= 0:
+            raise argparse.ArgumentTypeError(f"must be > 0; got {text}")
+        return value
+    return parse
+
+
+def add_run_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="run a grid of algorithms x envs x seeds under one budget and protocol")
+    p.add_argument("--algos", nargs="+", required=True, metavar="ALGO",
+                   help=f"any of {list(ALGORITHMS)}; a named variant as BASE@NAME (configs/algorithms.toml)")
+    p.add_argument("--envs", nargs="+", required=True, metavar="ENV_ID", help="continuous-action MO-Gymnasium env ids")
+    p.add_argument("--seeds", nargs="+", type=int, default=[0], metavar="SEED")
+    budget = p.add_mutually_exclusive_group(required=True)
+    budget.add_argument("--steps", type=_positive(int), help="budget: environment steps per run")
+    budget.add_argument("--minutes", type=_positive(float), help="budget: training wall-clock minutes per run "
+                        "(evaluation time excluded)")
+    p.add_argument("--out", required=True, help="results folder (re-running skips finished runs)")
+    p.add_argument("--backend", choices=["local", "ray"], default="local")
+    p.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray instance)")
+    p.add_argument("--workers", type=_positive(int), default=None, help="parallel runs (default: CPU count)")
+    p.add_argument("--preset", default=None, help="hyperparameter preset of configs/algorithms.toml (e.g. laptop)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="ALGO.KEY=VALUE",
+                   help="override a hyperparameter, e.g. emos.novelty_k=5 (repeatable)")
+    p.add_argument("--ref-point", nargs="+", type=float, default=None,
+                   help="hypervolume reference point for every env (default: the env preset, else -100 each)")
+    p.add_argument("--eval-every-steps", type=_positive(int), default=None)
+    p.add_argument("--eval-every-seconds", type=_positive(float), default=None,
+                   help=f"default: budget / {DEFAULT_EVAL_POINTS} in the budget's unit")
+    p.add_argument("--wandb-mode", choices=["offline", "online", "disabled"], default=None,
+                   help="default: $WANDB_MODE, else offline")
+    p.add_argument("--wandb-project", default="emos-benchmark")
+    p.add_argument("--wandb-entity", default=None)
+    p.add_argument("--tag", dest="tags", action="append", default=[], help="extra wandb tag (repeatable)")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_run)
+
+
+def add_report_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("report", help="figures and markdown tables from a results folder")
+    p.add_argument("dir", help="results folder of `run`")
+    p.add_argument("--out", default=None, help="report folder (default: DIR/report)")
+    p.add_argument("--thesis-curves", default=None, help="folder of the thesis's curves (default: shared reference)")
+    p.set_defaults(func=cmd_report)
+
+
+def build_tasks(args: argparse.Namespace) -> list:
+    """Validate the arguments and expand the grid into :class:`RunTask` s (errors name the parameter)."""
+    import os
+
+    from benchmarks.runner import RunTask
+
+    overrides = parse_overrides(args.overrides)
+    bad = sorted(set(overrides) - set(ALGORITHMS) - set(a for a in args.algos))
+    if bad:
+        raise ValueError(f"--set names unknown algorithm(s) {bad}; known: {list(ALGORITHMS)}")
+    specs = [resolve_algo(a, args.preset, overrides) for a in dict.fromkeys(args.algos)]
+    envs = [resolve_env(e, args.ref_point) for e in dict.fromkeys(args.envs)]
+    if args.eval_every_steps is None and args.eval_every_seconds is None:
+        if args.steps is not None:
+            args.eval_every_steps = max(1, args.steps // DEFAULT_EVAL_POINTS)
+        else:
+            args.eval_every_seconds = args.minutes * 60 / DEFAULT_EVAL_POINTS
+    mode = args.wandb_mode or os.environ.get("WANDB_MODE") or "offline"
+    wandb_dir = str(Path(args.out).resolve())
+    return [RunTask(algo=s, env=e, seed=seed, steps=args.steps, minutes=args.minutes,
+                    eval_every_steps=args.eval_every_steps, eval_every_seconds=args.eval_every_seconds,
+                    wandb_mode=mode, wandb_project=args.wandb_project, wandb_entity=args.wandb_entity,
+                    wandb_dir=wandb_dir, extra_tags=tuple(args.tags))
+            for e in envs for s in specs for seed in dict.fromkeys(args.seeds)]
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from benchmarks.backends import run_local, run_ray
+    from benchmarks.store import ResultsStore
+
+    tasks = build_tasks(args)
+    store = ResultsStore(args.out)
+    todo = [t for t in tasks if not store.is_finished(t.run_id)]
+    logger.info("%d runs in the grid, %d already finished, %d to run", len(tasks), len(tasks) - len(todo), len(todo))
+    if args.backend == "ray":
+        records = run_ray(todo, store, args.address, args.workers, not args.no_progress)
+    else:
+        if args.address:
+            raise ValueError("--address needs --backend ray")
+        records = run_local(todo, store, args.workers, not args.no_progress)
+    store.write_tables()
+    failed = [r for r in records if r["status"] != "finished"]
+    for r in failed:
+        logger.error("failed: %s: %s", r["run_id"], r.get("error"))
+    logger.info("%d finished, %d failed; results in %s", len(records) - len(failed), len(failed), args.out)
+    return 1 if failed else 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from benchmarks.report import build_report
+
+    out = build_report(args.dir, args.out, args.thesis_curves)
+    logger.info("report written to %s", out)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__)
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", required=True)
+    add_run_parser(sub)
+    add_report_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        return int(args.func(args) or 0)
+    except ValueError as err:
+        parser.exit(2, f"{parser.prog}: error: {err}\n")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

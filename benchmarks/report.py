@@ -1,0 +1,264 @@
+"""``python -m benchmarks report DIR``: curves with 95% CI bands, best fronts and markdown tables."""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.config import load_toml
+from benchmarks.protocol import igd_to, pareto_front
+from benchmarks.store import ResultsStore, atomic_write_text
+
+logger = logging.getLogger(__name__)
+THESIS_DIR = Path(__file__).resolve().parents[2] / "shared" / "reference" / "thesis-curves"
+CURVE_METRICS = {"hypervolume": ("HV", "hypervolume"), "eum": ("EUM", "EUM"), "sparsity": ("sparsity", "sparsity")}
+TABLE_METRICS = ("hypervolume", "eum", "sparsity", "cardinality", "igd")
+THESIS_ALGOS = {"EMOS": "emos", "PGMORL": "pgmorl", "CAPQL": "capql"}
+THESIS_COLUMN = {"hypervolume": "eval/hypervolume", "eum": "eval/eum", "sparsity": "eval/sparsity"}
+BASELINES = ("CAPQL", "GPI-LS", "PGMORL")
+
+
+def curve_label(label: str, protocol: str) -> str:
+    """Legend name: the algorithm, marked when evaluated as morl-baselines does (raw observations)."""
+    return f"{label} (raw obs, morl-baselines eval)" if protocol == "raw-obs" else label
+
+
+def t_critical(n: int) -> float:
+    """Two-sided 95% Student-t quantile for n samples (n-1 degrees of freedom)."""
+    if n < 2:
+        return float("nan")
+    from scipy import stats
+
+    return float(stats.t.ppf(0.975, n - 1))
+
+
+def mean_ci(values) -> tuple[float, float, int]:
+    """Mean, half-width of the 95% confidence interval (Student t), and count of the finite values."""
+    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], dtype=float)
+    if v.size == 0:
+        return float("nan"), float("nan"), 0
+    if v.size == 1:
+        return float(v[0]), float("nan"), 1
+    return float(v.mean()), float(t_critical(v.size) * v.std(ddof=1) / np.sqrt(v.size)), int(v.size)
+
+
+def band(curves: list[tuple[np.ndarray, np.ndarray]], num: int = 60) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean and 95% CI half-width over seeds on a common x grid (linear interpolation, up to the shortest run)."""
+    hi = min(x.max() for x, _ in curves)
+    lo = max(x.min() for x, _ in curves)
+    grid = np.linspace(lo, hi, num) if hi > lo else np.array([hi])
+    ys = np.array([np.interp(grid, x, y) for x, y in curves])
+    mean = ys.mean(axis=0)
+    half = t_critical(len(curves)) * ys.std(axis=0, ddof=1) / np.sqrt(len(curves)) if len(curves) > 1 \
+        else np.full_like(mean, np.nan)
+    return grid, mean, half
+
+
+def load_thesis(folder: Path, algo: str, metric: str, env_key: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """The thesis's mean-over-seeds curve (steps, values), or None when not published."""
+    name = {"hypervolume": "HV", "eum": "EUM", "sparsity": "sparsity"}[metric]
+    path = folder / f"{algo}-{name}-{env_key}.csv"
+    if not path.exists():
+        return None
+    import pandas as pd
+
+    df = pd.read_csv(path)
+    col = [c for c in df.columns if re.search(re.escape(THESIS_COLUMN[metric]) + r"$", c)]
+    if not col:
+        return None
+    df = df[["global_step", col[0]]].dropna()
+    return df["global_step"].to_numpy(float), df[col[0]].to_numpy(float)
+
+
+def _load(dir_: Path):
+    import pandas as pd
+
+    store = ResultsStore(dir_)
+    records = [r for r in store.records() if r.get("status") == "finished"]
+    if not records:
+        raise ValueError(f"no finished runs in {dir_}/runs")
+    rows = [e for r in records for e in r["evaluations"]]
+    ev = pd.DataFrame(rows)
+    runs = pd.DataFrame([{"run_id": r["run_id"], "label": r["task"]["label"], "env": r["task"]["env"]["env_id"],
+                          "seed": r["task"]["seed"], "budget": r["task"]["budget_tag"],
+                          "steps_per_second": r.get("steps_per_second"), "global_step": r.get("global_step"),
+                          "train_seconds": r.get("train_seconds"), "peak_rss_mb": r.get("peak_rss_mb")}
+                         for r in records])
+    return records, ev, runs
+
+
+def add_igd(ev):
+    """IGD of every evaluated front to the union front of all final fronts of its env (all runs, all algorithms)."""
+    ev = ev.copy()
+    ev["igd"] = np.nan
+    for env, g in ev.groupby("env"):
+        finals = [np.asarray(f, dtype=float) for f in g[g["final"]]["front"] if len(f)]
+        union = pareto_front(np.vstack(finals)) if finals else np.zeros((0, 0))
+        ev.loc[g.index, "igd"] = [igd_to(union, np.asarray(f, dtype=float)) for f in g["front"]]
+    return ev
+
+
+def _colors(labels: list[str]) -> dict:
+    import matplotlib.pyplot as plt
+
+    cycle = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    return {lab: cycle[i % len(cycle)] for i, lab in enumerate(sorted(labels))}
+
+
+def plot_curves(ev, env: str, budget: str, path: Path, thesis_dir: Path | None, thesis_key: str | None) -> Path:
+    """HV / EUM / sparsity versus steps (top) and training minutes (bottom), mean and 95% CI over seeds."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    g = ev[(ev["env"] == env) & (ev["budget"] == budget)]
+    keys = sorted({(lab, proto) for lab, proto in zip(g["label"], g["protocol"])})
+    colors = _colors([curve_label(*k) for k in keys] + [f"thesis {a}" for a in THESIS_ALGOS])
+    fig, axes = plt.subplots(2, 3, figsize=(15, 8))
+    for col, metric in enumerate(CURVE_METRICS):
+        for row, (xcol, xlabel, scale) in enumerate((("global_step", "environment steps", 1.0),
+                                                     ("train_seconds", "training wall-clock (minutes)", 1 / 60))):
+            ax = axes[row, col]
+            xmax = 0.0
+            for lab, proto in keys:
+                runs = g[(g["label"] == lab) & (g["protocol"] == proto)]
+                curves = []
+                for _, r in runs.groupby("run_id"):
+                    r = r.sort_values(xcol)
+                    curves.append((r[xcol].to_numpy(float) * scale, r[metric].to_numpy(float)))
+                if not curves:
+                    continue
+                x, mean, half = band(curves)
+                name = curve_label(lab, proto)
+                ls = ":" if proto == "raw-obs" else "-"
+                ax.plot(x, mean, ls, color=colors[name], label=f"{name} (n={len(curves)})", marker="o", ms=3)
+                if np.isfinite(half).any():
+                    ax.fill_between(x, mean - half, mean + half, color=colors[name], alpha=0.2)
+                xmax = max(xmax, max(c[0].max() for c in curves))
+            if row == 0 and thesis_dir is not None and thesis_key:
+                for lab, algo in THESIS_ALGOS.items():
+                    tc = load_thesis(thesis_dir, algo, metric, thesis_key)
+                    if tc is None:
+                        continue
+                    keep = tc[0] <= max(xmax, 1.0) * 1.05
+                    if keep.any():
+                        ax.plot(tc[0][keep], tc[1][keep], "--", marker="x", ms=4, color=colors[f"thesis {lab}"],
+                                label=f"thesis {lab}")
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel(CURVE_METRICS[metric][1])
+            ax.grid(alpha=0.3)
+            if row == 0 and col == 0:
+                ax.legend(fontsize=7)
+    fig.suptitle(f"{env}, budget {budget}: mean and 95% CI over seeds; thesis curves dashed (labelled 'thesis')")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path
+
+
+def plot_best_fronts(ev, env: str, budget: str, path: Path) -> Path:
+    """Final front of the best-EUM run of every algorithm (and protocol) on ``env``."""
+    from emos_plugin.plotting import plot_fronts
+
+    g = ev[(ev["env"] == env) & (ev["budget"] == budget) & ev["final"]]
+    fronts = {}
+    for (lab, proto), rows in g.groupby(["label", "protocol"]):
+        best = rows.loc[rows["eum"].idxmax()]
+        fronts[f"{curve_label(lab, proto)} (seed {best['seed']}, EUM {best['eum']:.1f})"] = np.asarray(best["front"])
+    return plot_fronts(fronts, path, title=f"{env}, {budget}: best-EUM front per algorithm")
+
+
+def _fmt(mean: float, half: float, digits: int) -> str:
+    if not np.isfinite(mean):
+        return "n/a"
+    if not np.isfinite(half):
+        return f"{mean:,.{digits}f}"
+    return f"{mean:,.{digits}f} ± {half:,.{digits}f}"
+
+
+def _ratio(a: float, b: float) -> str:
+    if not (np.isfinite(a) and np.isfinite(b)) or b <= 0 or a < 0:
+        return "n/a"
+    return f"{a / b:.2f}"
+
+
+def summary_tables(ev, runs, budget: str) -> str:
+    """Markdown: final metrics (mean ± 95% CI over seeds), steps/s, and EMOS / baseline ratios for one budget."""
+    g = ev[(ev["budget"] == budget) & ev["final"]]
+    digits = {"hypervolume": 0, "eum": 1, "sparsity": 1, "cardinality": 1, "igd": 2}
+    lines = [f"#### Budget `{budget}` (final evaluation of each run)", "",
+             "| env | algorithm | seeds | env steps | steps/s | " + " | ".join(TABLE_METRICS) + " |",
+             "|---|---|---|---|---|" + "---|" * len(TABLE_METRICS)]
+    means: dict = {}
+    for (env, lab, proto), rows in g.groupby(["env", "label", "protocol"]):
+        name = curve_label(lab, proto)
+        r = runs[runs["run_id"].isin(rows["run_id"])]
+        steps, _, n = mean_ci(r["global_step"])
+        sps, sps_h, _ = mean_ci(r["steps_per_second"])
+        cells = []
+        for m in TABLE_METRICS:
+            mu, h, _ = mean_ci(rows[m])
+            means[(env, name, m)] = mu
+            cells.append(_fmt(mu, h, digits[m]))
+        lines.append(f"| {env} | {name} | {n} | {steps:,.0f} | {_fmt(sps, sps_h, 1)} | " + " | ".join(cells) + " |")
+    lines += ["", "Ratios of means, EMOS / baseline (HV and EUM: > 1 means EMOS is better; IGD: < 1 means EMOS "
+              "is better; n/a when a value is negative or missing):", "",
+              "| env | metric | " + " | ".join(f"EMOS/{b}" for b in BASELINES) + " |",
+              "|---|---|" + "---|" * len(BASELINES)]
+    for env in sorted(g["env"].unique()):
+        for m in ("hypervolume", "eum", "igd"):
+            cells = [_ratio(means.get((env, "EMOS", m), np.nan), means.get((env, b, m), np.nan)) for b in BASELINES]
+            lines.append(f"| {env} | {m} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def steps_table(ev, budget: str, at_steps: list[int]) -> str:
+    """Markdown: metrics at fixed env-step counts (last evaluation at or below the count), mean ± 95% CI."""
+    g = ev[ev["budget"] == budget]
+    lines = [f"#### Budget `{budget}`: values at fixed env steps (last evaluation point at or below)", "",
+             "| env | algorithm | steps | seeds | hypervolume | eum |", "|---|---|---|---|---|---|"]
+    for (env, lab, proto), rows in g.groupby(["env", "label", "protocol"]):
+        for s in at_steps:
+            vals = {m: [] for m in ("hypervolume", "eum")}
+            for _, r in rows.groupby("run_id"):
+                r = r[r["global_step"] <= s].sort_values("global_step")
+                if len(r) and r["global_step"].max() >= 0.8 * s:
+                    for m in vals:
+                        vals[m].append(r[m].iloc[-1])
+            if vals["hypervolume"]:
+                hv, eu = mean_ci(vals["hypervolume"]), mean_ci(vals["eum"])
+                lines.append(f"| {env} | {curve_label(lab, proto)} | {s:,} | {hv[2]} | {_fmt(hv[0], hv[1], 0)} | "
+                             f"{_fmt(eu[0], eu[1], 1)} |")
+    return "\n".join(lines) + "\n"
+
+
+def build_report(dir_: str | Path, out: str | Path | None = None, thesis_dir: str | Path | None = None) -> Path:
+    """Write ``report.md``, ``curves_*.png``, ``front_*.png`` and ``evaluations_igd.csv`` into ``out``."""
+    dir_ = Path(dir_)
+    if not (dir_ / "runs").is_dir():
+        raise ValueError(f"DIR {dir_} is not a results folder (no runs/ inside)")
+    out = Path(out) if out is not None else dir_ / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    thesis = Path(thesis_dir) if thesis_dir is not None else THESIS_DIR
+    thesis = thesis if thesis.is_dir() else None
+    env_cfg = load_toml("envs").get("envs", {})
+    records, ev, runs = _load(dir_)
+    ev = add_igd(ev)
+    parts = ["# Benchmark report", "", f"Results folder: `{dir_}`; {len(records)} finished runs.", ""]
+    for budget in sorted(ev["budget"].unique()):
+        for env in sorted(ev[ev["budget"] == budget]["env"].unique()):
+            tag = f"{env}_{budget}"
+            c = plot_curves(ev, env, budget, out / f"curves_{tag}.png", thesis, env_cfg.get(env, {}).get("thesis_curves"))
+            f = plot_best_fronts(ev, env, budget, out / f"front_{tag}.png")
+            parts += [f"### {env}, {budget}", "", f"![curves]({c.name})", "", f"![fronts]({f.name})", ""]
+        parts.append(summary_tables(ev, runs, budget))
+    csv = ev.assign(front=[json.dumps(f) for f in ev["front"]]).to_csv(index=False)
+    atomic_write_text(out / "evaluations_igd.csv", csv)
+    atomic_write_text(out / "report.md", "\n".join(parts))
+    return out

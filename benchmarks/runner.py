@@ -1,0 +1,230 @@
+"""One benchmark run: train an algorithm under a budget, evaluate it at regular points, return its record."""
+
+from __future__ import annotations
+
+import logging
+import os
+import platform
+import random
+import time
+import traceback
+from dataclasses import asdict, dataclass, field
+from functools import partial
+from importlib import metadata
+
+import mo_gymnasium as mo_gym
+import numpy as np
+
+from benchmarks.config import AlgoSpec, EnvProtocol, config_hash
+from benchmarks.protocol import EnvPool, front_metrics, pareto_front, rollout
+
+logger = logging.getLogger(__name__)
+PACKAGES = ("emos-plugin", "morl-baselines", "mo-gymnasium", "gymnasium", "mujoco", "torch", "numpy", "wandb")
+
+
+@dataclass(frozen=True)
+class RunTask:
+    """Everything one run needs (picklable: it travels to pool and Ray workers)."""
+
+    algo: AlgoSpec
+    env: EnvProtocol
+    seed: int
+    steps: int | None = None
+    minutes: float | None = None
+    eval_every_steps: int | None = None
+    eval_every_seconds: float | None = None
+    wandb_mode: str = "offline"
+    wandb_project: str = "emos-benchmark"
+    wandb_entity: str | None = None
+    wandb_dir: str | None = None
+    extra_tags: tuple = field(default_factory=tuple)
+
+    @property
+    def budget_tag(self) -> str:
+        """``steps40000`` or ``min4``."""
+        if self.steps is not None:
+            return f"steps{self.steps}"
+        return f"min{self.minutes:g}"
+
+    @property
+    def run_id(self) -> str:
+        """Stable identity: env, algorithm, budget, seed and a hash of every setting that changes results."""
+        h = config_hash(asdict(self.algo), self.env.to_dict(), self.eval_every_steps, self.eval_every_seconds)
+        return f"{self.env.env_id}__{self.algo.key}__{self.budget_tag}__s{self.seed}__{h}"
+
+    def to_dict(self) -> dict:
+        """Plain dict (JSON), with derived names."""
+        d = asdict(self)
+        d.update(run_id=self.run_id, budget_tag=self.budget_tag, label=self.algo.label)
+        return d
+
+
+def package_versions() -> dict:
+    """Installed versions of the packages that matter for the numbers."""
+    out = {"python": platform.python_version()}
+    for name in PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def _rss_mb() -> float:
+    try:
+        import psutil
+
+        return psutil.Process().memory_info().rss / 2**20
+    except ImportError:  # pragma: no cover - psutil ships with ray; resource gives the process-lifetime peak
+        import resource
+
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+class Evaluator:
+    """Budget clock + evaluation schedule. Training time excludes the time spent evaluating."""
+
+    def __init__(self, task: RunTask, adapter, wandb_run=None):
+        self.task, self.adapter, self.wandb_run = task, adapter, wandb_run
+        self.pool = EnvPool(partial(mo_gym.make, task.env.env_id))
+        self.t0 = time.perf_counter()
+        self.eval_seconds = 0.0
+        self.rows: list[dict] = []
+        self.next_step = task.eval_every_steps or None
+        self.next_time = task.eval_every_seconds or None
+        self.peak_rss_mb = _rss_mb()
+        self.last_step = -1
+
+    def train_seconds(self) -> float:
+        """Seconds spent training so far (evaluation excluded)."""
+        return time.perf_counter() - self.t0 - self.eval_seconds
+
+    def budget_reached(self, step: int) -> bool:
+        """True once the step or wall-clock budget is used up."""
+        if self.task.steps is not None:
+            return step >= self.task.steps
+        return self.train_seconds() >= 60.0 * self.task.minutes
+
+    def __call__(self, step: int) -> bool:
+        """The adapters' hook: evaluate when a point is due; True when the budget is reached."""
+        if self.budget_reached(step):
+            return True
+        due = (self.next_step is not None and step >= self.next_step) or \
+              (self.next_time is not None and self.train_seconds() >= self.next_time)
+        if due:
+            self.evaluate(step)
+            if self.next_step is not None:
+                while self.next_step <= step:
+                    self.next_step += self.task.eval_every_steps
+            if self.next_time is not None:
+                while self.next_time <= self.train_seconds():
+                    self.next_time += self.task.eval_every_seconds
+        return False
+
+    def evaluate(self, step: int, final: bool = False) -> list[dict]:
+        """Evaluate the adapter's candidates under every protocol; appends (and returns) one row per protocol."""
+        if step == self.last_step:  # nothing trained since the last point: reuse it
+            last = [r for r in self.rows if r["global_step"] == step]
+            for r in last:
+                r["final"] = r["final"] or final
+            return last
+        start = time.perf_counter()
+        train_s = self.train_seconds()
+        env, rows = self.task.env, []
+        for protocol, cand in self.adapter.candidates().items():
+            if isinstance(cand, tuple):
+                act, n = cand
+                returns = rollout(act, n, self.pool, env.num_episodes, env.gamma, env.eval_seed)
+                points = returns.mean(axis=1)
+            else:
+                points = np.asarray(cand, dtype=np.float64)
+            metrics = front_metrics(points, env.ref_point, env.num_eum_weights)
+            rows.append({"run_id": self.task.run_id, "algo": self.task.algo.algo, "variant": self.task.algo.variant,
+                         "label": self.task.algo.label, "env": env.env_id, "seed": self.task.seed,
+                         "budget": self.task.budget_tag, "protocol": protocol, "global_step": int(step),
+                         "train_seconds": round(train_s, 3), "final": bool(final), "num_candidates": int(len(points)),
+                         **metrics, "front": pareto_front(points).round(4).tolist()})
+        self.eval_seconds += time.perf_counter() - start
+        self.peak_rss_mb = max(self.peak_rss_mb, _rss_mb())
+        self.rows.extend(rows)
+        self.last_step = step
+        if self.wandb_run is not None:
+            for r in rows:
+                prefix = "eval" if r["protocol"] != "raw-obs" else "eval-raw-obs"
+                self.wandb_run.log({f"{prefix}/{k}": r[k] for k in ("hypervolume", "eum", "sparsity", "cardinality")}
+                                   | {"global_step": r["global_step"], "train_seconds": r["train_seconds"]})
+        logger.info("%s step %d: %s", self.task.run_id, step,
+                    ", ".join(f"{r['protocol']} HV {r['hypervolume']:.0f} EUM {r['eum']:.1f}" for r in rows))
+        return rows
+
+
+def _init_wandb(task: RunTask):
+    import wandb
+
+    mode = task.wandb_mode
+    tags = [task.algo.label, task.algo.algo, task.env.env_id, task.budget_tag, *task.extra_tags]
+    return wandb.init(project=task.wandb_project, entity=task.wandb_entity, mode=mode, dir=task.wandb_dir,
+                      group=f"{task.env.env_id}__{task.algo.label}", job_type=task.budget_tag,
+                      name=f"{task.env.env_id}__{task.algo.label}__{task.budget_tag}__{task.seed}",
+                      tags=tags, config=task.to_dict() | {"algo": task.algo.label, "env_id": task.env.env_id},
+                      reinit="finish_previous")
+
+
+def seed_everything(seed: int) -> None:
+    """Seed python, numpy and torch (CAPQL/GPI-LS draw from torch's global generator)."""
+    import torch as th
+
+    random.seed(seed)
+    np.random.seed(seed)
+    th.manual_seed(seed)
+
+
+def pin_threads() -> None:
+    """One torch/BLAS thread per worker (runs are processes; more threads only contend)."""
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    import torch as th
+
+    th.set_num_threads(1)
+
+
+def run_one(task: RunTask) -> dict:
+    """Run ``task``; always returns a record (status "finished" or "failed" with the error), never raises."""
+    from benchmarks.algorithms import make_adapter
+
+    pin_threads()
+    started = time.time()
+    record = {"run_id": task.run_id, "task": task.to_dict(), "versions": package_versions(),
+              "host": platform.node(), "pid": os.getpid(), "started": started, "status": "running"}
+    evaluator, run = None, None
+    try:
+        if task.steps is None and task.minutes is None:
+            raise ValueError("no budget: give steps or minutes")
+        run = _init_wandb(task)
+        seed_everything(task.seed)
+        adapter = make_adapter(task.algo, task.env, task.seed)
+        total = adapter.total_steps(task.steps, task.minutes)
+        evaluator = Evaluator(task, adapter, run)
+        adapter.train(total, evaluator)
+        train_s = evaluator.train_seconds()
+        step = adapter.global_step()
+        final = evaluator.evaluate(step, final=True)
+        record.update(status="finished", global_step=step, train_seconds=train_s,
+                      steps_per_second=step / train_s if train_s > 0 else float("nan"),
+                      final={r["protocol"]: {k: r[k] for k in ("hypervolume", "eum", "sparsity", "cardinality",
+                                                                "front")} for r in final})
+    except Exception as err:  # a failed run is a result: recorded, the grid goes on
+        record.update(status="failed", error=f"{type(err).__name__}: {err}", traceback=traceback.format_exc())
+        logger.error("run %s failed: %s", task.run_id, record["error"])
+    finally:
+        if evaluator is not None:
+            record.update(evaluations=evaluator.rows, eval_seconds=evaluator.eval_seconds,
+                          peak_rss_mb=evaluator.peak_rss_mb)
+            evaluator.pool.close()
+        else:
+            record.update(evaluations=[], peak_rss_mb=_rss_mb())
+        record.update(finished=time.time(), total_seconds=time.time() - started)
+        if run is not None:
+            run.summary.update({"status": record["status"], "steps_per_second": record.get("steps_per_second")})
+            run.finish(exit_code=0 if record["status"] == "finished" else 1)
+    return record

@@ -1,0 +1,99 @@
+"""Results directory: one JSON per run, tidy CSV tables, atomic writes, resume."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Iterable
+
+EVAL_COLUMNS = ("run_id", "algo", "variant", "label", "env", "seed", "budget", "protocol", "global_step",
+                "train_seconds", "final", "num_candidates", "hypervolume", "eum", "sparsity", "cardinality", "front")
+RUN_COLUMNS = ("run_id", "algo", "variant", "label", "env", "seed", "budget", "status", "error", "global_step",
+               "train_seconds", "eval_seconds", "total_seconds", "steps_per_second", "peak_rss_mb", "host")
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file in the same folder and an atomic rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", newline="") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _csv_text(columns: Iterable[str], rows: Iterable[dict]) -> str:
+    import io
+
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(columns), extrasaction="ignore")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: json.dumps(v) if isinstance(v, (list, dict)) else v for k, v in r.items()})
+    return buf.getvalue()
+
+
+class ResultsStore:
+    """``DIR/runs/RUN_ID.json`` per run; ``DIR/evaluations.csv`` (one row per run, evaluation point and
+    protocol) and ``DIR/runs.csv`` (one row per run) rebuilt from them after every run."""
+
+    def __init__(self, root: str | Path):
+        self.root = Path(root)
+        self.runs_dir = self.root / "runs"
+        self.runs_dir.mkdir(parents=True, exist_ok=True)
+
+    def path(self, run_id: str) -> Path:
+        """JSON file of a run."""
+        return self.runs_dir / f"{run_id}.json"
+
+    def load(self, run_id: str) -> dict | None:
+        """Record of a run, or None."""
+        p = self.path(run_id)
+        return json.loads(p.read_text()) if p.exists() else None
+
+    def records(self) -> list[dict]:
+        """All run records, sorted by run id."""
+        return [json.loads(p.read_text()) for p in sorted(self.runs_dir.glob("*.json"))]
+
+    def is_finished(self, run_id: str) -> bool:
+        """True when the run finished earlier (resume skips it; failed runs are retried)."""
+        rec = self.load(run_id)
+        return rec is not None and rec.get("status") == "finished"
+
+    def save(self, record: dict) -> Path:
+        """Write a run record and refresh the tables."""
+        p = self.path(record["run_id"])
+        atomic_write_text(p, json.dumps(record, indent=1, default=_json_default))
+        self.write_tables()
+        return p
+
+    def write_tables(self) -> None:
+        """Rebuild ``evaluations.csv`` and ``runs.csv`` from the run records."""
+        evals, runs = [], []
+        for rec in self.records():
+            task = rec.get("task", {})
+            algo = task.get("algo", {})
+            runs.append({"run_id": rec["run_id"], "algo": algo.get("algo"), "variant": algo.get("variant"),
+                         "label": task.get("label"), "env": task.get("env", {}).get("env_id"),
+                         "seed": task.get("seed"), "budget": task.get("budget_tag"),
+                         **{k: rec.get(k) for k in RUN_COLUMNS[7:]}})
+            if rec.get("status") == "finished":
+                evals.extend(rec.get("evaluations", []))
+        atomic_write_text(self.root / "evaluations.csv", _csv_text(EVAL_COLUMNS, evals))
+        atomic_write_text(self.root / "runs.csv", _csv_text(RUN_COLUMNS, runs))
+
+
+def _json_default(obj):
+    import numpy as np
+
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    return str(obj)
