@@ -1,4 +1,4 @@
-"""Command line: ``emos train`` (more subcommands register in :func:`build_parser`)."""
+"""Command line: ``emos train``, ``emos evaluate``, ``emos run`` (subcommands register in :func:`build_parser`)."""
 
 from __future__ import annotations
 
@@ -35,6 +35,11 @@ def add_train_parser(sub: argparse._SubParsersAction) -> None:
                    help="default: $WANDB_MODE or offline")
     p.add_argument("--project", default="emos-plugin", help="wandb project")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.add_argument("--checkpoint-dir", default=None,
+                   help="write DIR/latest.pt atomically after every --checkpoint-every warm-up iterations/generations")
+    p.add_argument("--checkpoint-every", type=int, default=1, help="checkpoint interval (default: 1)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue from --checkpoint-dir/latest.pt if it exists (same arguments as the first run)")
     p.set_defaults(func=cmd_train)
 
 
@@ -42,6 +47,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     from emos_plugin import EMOS
     from emos_plugin.plotting import plot_fronts, write_front_csv
 
+    need = args.warmup_iterations * args.pop_size * args.num_envs * args.steps_per_iteration
+    if args.steps < need:  # the same check as EMOS.check_train_args, before a wandb run is opened
+        raise ValueError(f"total_timesteps must be >= {need} for the warm-up (warmup_iterations x pop_size x "
+                         f"num_envs x steps_per_iteration); got {args.steps} (--steps)")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     agent = EMOS(args.env, seed=args.seed, pop_size=args.pop_size, num_envs=args.num_envs,
@@ -51,7 +60,10 @@ def cmd_train(args: argparse.Namespace) -> int:
                  project_name=args.project, progress_bar=not args.no_progress)
     ref = np.array(args.ref_point if args.ref_point is not None else [-100.0] * agent.reward_dim)
     agent.check_train_args(args.steps, ref)  # fail before training starts
-    agent.train(args.steps, ref_point=ref)
+    if args.resume and args.checkpoint_dir is None:
+        raise ValueError("--resume needs --checkpoint-dir (the folder of latest.pt)")
+    agent.train(args.steps, ref_point=ref, checkpoint_dir=args.checkpoint_dir, checkpoint_every=args.checkpoint_every,
+                resume=args.resume)
     front = np.array(agent.archive.evaluations)
     write_front_csv(front, out / "front.csv")
     plot_fronts({"EMOS": front}, out / "front.png",
@@ -69,11 +81,167 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _checkpoint_env(path: str, env: str | None) -> tuple[dict, Path]:
+    """Read a checkpoint for ``evaluate``/``run`` and check that it was trained on ``env``."""
+    from emos_plugin.persistence import read_checkpoint, resolve_checkpoint
+
+    ckpt_path = resolve_checkpoint(path)
+    ckpt = read_checkpoint(ckpt_path)
+    trained_on = ckpt["init_args"]["env_id"]
+    if env is not None and env != trained_on:
+        raise ValueError(f"{ckpt_path} was trained on {trained_on}, not {env}")
+    return ckpt, ckpt_path
+
+
+def front_metrics(points: np.ndarray, ref: np.ndarray, num_weights: int = 50) -> dict:
+    """Hypervolume, EUM (``num_weights`` equally spaced weights), sparsity and cardinality of a front."""
+    from morl_baselines.common.performance_indicators import cardinality, expected_utility, hypervolume, sparsity
+    from morl_baselines.common.weights import equally_spaced_weights
+
+    front = list(np.atleast_2d(points))
+    return {"hypervolume": float(hypervolume(ref, front)), "sparsity": float(sparsity(front)),
+            "eum": float(expected_utility(front, equally_spaced_weights(len(ref), num_weights))),
+            "cardinality": int(cardinality(front))}
+
+
+def add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("evaluate", help="re-evaluate a checkpoint's policies: front, HV/EUM/sparsity/cardinality, front PNG")
+    p.add_argument("checkpoint", help="checkpoint file or folder with latest.pt")
+    p.add_argument("--env", default=None, help="MO-Gymnasium env id (must be the checkpoint's; default: the checkpoint's)")
+    p.add_argument("--members", choices=["archive", "population"], default="archive",
+                   help="the Pareto archive (default) or the current population")
+    p.add_argument("--episodes", type=int, default=5, help="evaluation episodes per policy (default: 5)")
+    p.add_argument("--seed", type=int, default=0, help="episode e starts from reset(seed=SEED+e)")
+    p.add_argument("--ref-point", type=_float_list, default=None, help="hypervolume reference point (default: -100 each)")
+    p.add_argument("--out", default=None, help="output folder (default: CHECKPOINT_DIR/evaluate)")
+    p.set_defaults(func=cmd_evaluate)
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from morl_baselines.common.pareto import get_non_pareto_dominated_inds
+
+    from emos_plugin.evaluation import evaluate_networks
+    from emos_plugin.inference import Population
+    from emos_plugin.plotting import plot_fronts, write_front_csv
+
+    if args.episodes < 1:
+        raise ValueError(f"--episodes must be >= 1; got {args.episodes}")
+    ckpt, path = _checkpoint_env(args.checkpoint, args.env)
+    pop = Population.from_checkpoint(ckpt, members=args.members)
+    ref = np.array(args.ref_point if args.ref_point is not None else [-100.0] * pop.reward_dim)
+    if ref.shape != (pop.reward_dim,):
+        raise ValueError(f"--ref-point must have {pop.reward_dim} values; got {ref.tolist()}")
+    returns = np.stack([evaluate_networks([m.network], pop.env_id, m.obs_stats, args.episodes, pop.gamma, args.seed)[0]
+                        for m in pop.members])  # (P, E, m)
+    evals = returns.mean(axis=1)
+    front = evals[get_non_pareto_dominated_inds(evals)]
+    out = Path(args.out) if args.out else path.parent / "evaluate"
+    out.mkdir(parents=True, exist_ok=True)
+    write_front_csv(front, out / "front.csv")
+    stored = pop.evaluations[get_non_pareto_dominated_inds(pop.evaluations)]
+    plot_fronts({"re-evaluated": front, "stored in checkpoint": stored}, out / "front.png",
+                title=f"{pop.env_id}: {path.name}, step {ckpt['progress']['global_step']:,}")
+    summary = {"checkpoint": str(path), "env": pop.env_id, "members": args.members, "episodes": args.episodes,
+               "global_step": ckpt["progress"]["global_step"], "generation": ckpt["progress"]["generation"],
+               "ref_point": ref.tolist(), **front_metrics(front, ref), "front": front.tolist(),
+               "evaluations": evals.tolist(), "stored_evaluations": pop.evaluations.tolist(),
+               "stored": front_metrics(stored, ref)}
+    (out / "evaluation.json").write_text(json.dumps(summary, indent=2))
+    logger.info("%d policies, front of %d: hypervolume %.1f, EUM %.2f, sparsity %.1f (stored: HV %.1f); written to %s",
+                len(pop), summary["cardinality"], summary["hypervolume"], summary["eum"], summary["sparsity"],
+                summary["stored"]["hypervolume"], out)
+    return 0
+
+
+def add_run_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="one episode with per-step policy selection; plot (and video) of the episode")
+    p.add_argument("checkpoint", help="checkpoint file or folder with latest.pt")
+    p.add_argument("--env", default=None, help="MO-Gymnasium env id (must be the checkpoint's; default: the checkpoint's)")
+    p.add_argument("--strategy", default="preference", help="preference, regret, uncertainty or critic")
+    p.add_argument("--weights", type=_float_list, default=None, help="preference weights, e.g. 0.8,0.2 (sum 1)")
+    p.add_argument("--schedule", default=None,
+                   help="weights over time, STEP:W1,W2;STEP:W1,W2 (e.g. '0:1,0;300:0,1'); replaces --weights")
+    p.add_argument("--target", type=_float_list, default=None,
+                   help="target point of regret/uncertainty (default: the ideal point of the members)")
+    p.add_argument("--alpha", type=float, default=0.5, help="uncertainty weight of the 'uncertainty' strategy, [0, 1]")
+    p.add_argument("--min-dwell", type=int, default=1, help="minimum steps a member acts before a switch (default: 1)")
+    p.add_argument("--members", choices=["archive", "population"], default="archive")
+    p.add_argument("--seed", type=int, default=0, help="seed of the episode's reset")
+    p.add_argument("--out", default=None, help="output folder (default: CHECKPOINT_DIR/run)")
+    p.add_argument("--video", default=None, help="also write an MP4 of the episode (needs off-screen MuJoCo rendering)")
+    p.set_defaults(func=cmd_run)
+
+
+VIDEO_HELP = ("off-screen MuJoCo rendering is not available (MUJOCO_GL={gl}: {err}). Set MUJOCO_GL=egl (EGL of a GPU "
+              "driver or Mesa, e.g. Debian's libegl1 + libgl1-mesa-dri) or install OSMesa (Debian: apt-get install "
+              "libosmesa6) and set MUJOCO_GL=osmesa, then rerun with --video")
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    import os
+
+    import mo_gymnasium as mo_gym
+
+    from emos_plugin.inference import Population, PopulationPolicy, parse_schedule, plot_rollout, rollout
+
+    ckpt, path = _checkpoint_env(args.checkpoint, args.env)
+    pop = Population.from_checkpoint(ckpt, members=args.members)
+    weights = parse_schedule(args.schedule) if args.schedule else args.weights
+    if weights is None and args.strategy in ("preference", "critic"):
+        raise ValueError(f"--strategy {args.strategy} needs --weights or --schedule")
+    policy = PopulationPolicy(pop, args.strategy, weights=weights, target=args.target, alpha=args.alpha,
+                              min_dwell=args.min_dwell)
+    out = Path(args.out) if args.out else path.parent / "run"
+    out.mkdir(parents=True, exist_ok=True)
+    render, video_error = False, None
+    if args.video:
+        os.environ.setdefault("MUJOCO_GL", "egl")
+        try:
+            probe = mo_gym.make(pop.env_id, render_mode="rgb_array")
+            probe.reset(seed=args.seed)
+            frame = probe.render()
+            probe.close()
+            if frame is None:
+                raise RuntimeError("render() returned no frame")
+            render = True
+        except Exception as err:  # any GL failure: report how to get rendering, still run the episode
+            video_error = VIDEO_HELP.format(gl=os.environ.get("MUJOCO_GL"), err=str(err).splitlines()[0] if str(err) else type(err).__name__)
+    env = mo_gym.make(pop.env_id, render_mode="rgb_array" if render else None)
+    result = rollout(policy, env, seed=args.seed, render=render)
+    env.close()
+    label = args.schedule or (",".join(f"{x:g}" for x in args.weights) if args.weights else "")
+    plot_rollout(result, out / "run.png", title=f"{pop.env_id}: {args.strategy} {label}".strip())
+    summary = {"checkpoint": str(path), "env": pop.env_id, "strategy": args.strategy, "weights": args.weights,
+               "schedule": args.schedule, "seed": args.seed, "steps": int(len(result.rewards)),
+               "vector_return": result.vector_return.tolist(),
+               "discounted_return": result.discounted_return(pop.gamma).tolist(),
+               "scalarized_return": None if result.weights is None else result.scalarized_return(),
+               "switches": policy.switches, "acting": result.acting.tolist(), "members": result.labels}
+    (out / "run.json").write_text(json.dumps(summary, indent=2))
+    logger.info("%d steps, vector return %s, %d switches among %d members used; plot %s", summary["steps"],
+                np.round(result.vector_return, 1).tolist(), policy.switches, len(set(summary["acting"])), out / "run.png")
+    if args.video:
+        if not render:
+            logger.error("no video written: %s", video_error)
+            return 1
+        import imageio.v2 as imageio
+
+        video = Path(args.video)
+        video.parent.mkdir(parents=True, exist_ok=True)
+        tmp = video.with_name(video.stem + ".tmp" + video.suffix)
+        imageio.mimsave(tmp, result.frames, fps=env.metadata.get("render_fps", 30) if hasattr(env, "metadata") else 30)
+        tmp.replace(video)
+        logger.info("video written to %s (%d frames)", video, len(result.frames))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="emos", description="EMOS for morl-baselines")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", required=True)
     add_train_parser(sub)
+    add_evaluate_parser(sub)
+    add_run_parser(sub)
     return parser
 
 
@@ -83,7 +251,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args) or 0)
-    except ValueError as err:
+    except (ValueError, FileNotFoundError) as err:
         parser.exit(2, f"emos: error: {err}\n")
 
 

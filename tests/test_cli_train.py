@@ -1,0 +1,35 @@
+"""`emos train` writes the front PNG/CSV and summary; bad input fails before training."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from emos_plugin.cli import main
+
+TINY = ["--num-envs", "2", "--steps-per-iteration", "128", "--warmup-iterations", "1",
+        "--evolutionary-iterations", "1", "--no-progress"]
+
+
+def test_train_writes_front_and_summary(tmp_path):
+    out = tmp_path / "run"
+    rc = main(["train", "--env", "mo-hopper-2d-v4", "--steps", str(1024 + 2 * 256), "--out", str(out),
+               "--wandb-mode", "offline", *TINY])
+    assert rc == 0
+    assert (out / "front.png").stat().st_size > 1000
+    rows = list(csv.reader(open(out / "front.csv")))
+    assert rows[0] == ["objective_1", "objective_2"] and len(rows) > 1
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["generations"] == 2 and summary["global_step"] == 1536
+    assert np.isfinite(summary["hypervolume"]) and summary["cardinality"] == len(rows) - 1
+    assert list((out / "wandb").glob("offline-run-*"))
+
+
+def test_train_rejects_small_budget_before_training(tmp_path, capsys):
+    with pytest.raises(SystemExit) as err:
+        main(["train", "--env", "mo-hopper-2d-v4", "--steps", "100", "--out", str(tmp_path / "r"),
+              "--wandb-mode", "offline", *TINY])
+    assert err.value.code == 2
+    assert "total_timesteps must be >= 1024 for the warm-up" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()  # nothing written, no wandb run opened
