@@ -7,7 +7,7 @@ import logging
 import sys
 from pathlib import Path
 
-from benchmarks.config import ALGORITHMS, parse_overrides, resolve_algo, resolve_env
+from benchmarks.config import ALGORITHMS, parse_overrides, parse_protocol, resolve_algo, resolve_env
 
 logger = logging.getLogger("benchmarks")
 DEFAULT_EVAL_POINTS = 5
@@ -41,6 +41,9 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:
                    help="override a hyperparameter, e.g. emos.novelty_k=5 (repeatable)")
     p.add_argument("--ref-point", nargs="+", type=float, default=None,
                    help="hypervolume reference point for every env (default: the env preset, else -100 each)")
+    p.add_argument("--protocol", dest="protocol", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a protocol setting of configs/envs.toml for every env, e.g. "
+                        "num_conditioned_weights=20 (repeatable)")
     p.add_argument("--eval-every-steps", type=_positive(int), default=None)
     p.add_argument("--eval-every-seconds", type=_positive(float), default=None,
                    help=f"default: budget / {DEFAULT_EVAL_POINTS} in the budget's unit")
@@ -72,7 +75,7 @@ def build_tasks(args: argparse.Namespace) -> list:
     if bad:
         raise ValueError(f"--set names unknown algorithm(s) {bad}; known: {list(ALGORITHMS)}")
     specs = [resolve_algo(a, args.preset, overrides) for a in dict.fromkeys(args.algos)]
-    envs = [resolve_env(e, args.ref_point) for e in dict.fromkeys(args.envs)]
+    envs = [resolve_env(e, args.ref_point, protocol=parse_protocol(args.protocol)) for e in dict.fromkeys(args.envs)]
     if args.eval_every_steps is None and args.eval_every_seconds is None:
         if args.steps is not None:
             args.eval_every_steps = max(1, args.steps // DEFAULT_EVAL_POINTS)

@@ -147,9 +147,25 @@ def env_reward_dim(env_id: str) -> int:
         env.close()
 
 
+PROTOCOL_KEYS = ("gamma", "num_episodes", "num_eum_weights", "num_conditioned_weights", "eval_seed")
+
+
+def parse_protocol(items: list[str] | None) -> dict:
+    """``["num_conditioned_weights=20"]`` -> ``{"num_conditioned_weights": 20}``; keys checked."""
+    out = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or key not in PROTOCOL_KEYS:
+            raise ValueError(f"--protocol expects KEY=VALUE with KEY one of {list(PROTOCOL_KEYS)}; got {item!r}")
+        out[key] = parse_value(value)
+        if not isinstance(out[key], (int, float)) or out[key] <= 0:
+            raise ValueError(f"--protocol {key} must be a positive number; got {value!r}")
+    return out
+
+
 def resolve_env(env_id: str, ref_point: list[float] | None = None, config_dir: Path | None = None,
-                reward_dim: int | None = None) -> EnvProtocol:
-    """The protocol of ``env_id``: defaults of [protocol], its [envs] section, then ``ref_point``."""
+                reward_dim: int | None = None, protocol: dict | None = None) -> EnvProtocol:
+    """The protocol of ``env_id``: defaults of [protocol], its [envs] section, ``protocol``, then ``ref_point``."""
     cfg = load_toml("envs", config_dir)
     proto = dict(cfg.get("protocol", {}))
     default_ref = float(proto.pop("default_ref_coordinate", -100.0))
@@ -159,7 +175,8 @@ def resolve_env(env_id: str, ref_point: list[float] | None = None, config_dir: P
     section.pop("ref_point", None)
     if len(ref) != m:
         raise ValueError(f"--ref-point has {len(ref)} coordinates but {env_id} has {m} objectives")
-    return EnvProtocol(env_id=env_id, reward_dim=m, ref_point=tuple(float(x) for x in ref), **{**proto, **section})
+    return EnvProtocol(env_id=env_id, reward_dim=m, ref_point=tuple(float(x) for x in ref),
+                       **{**proto, **section, **(protocol or {})})
 
 
 def config_hash(*parts: Any) -> str:

@@ -19,6 +19,7 @@ def _run_args(tmp_path, *extra):
     (["--algos", "emos", "--envs", "mo-hopper-2d-v4", "--steps", "10", "--preset", "huge"], "unknown --preset 'huge'"),
     (["--algos", "emos", "--envs", "mo-hopper-2d-v4", "--steps", "10", "--set", "novelty_k=3"], "--set expects ALGO.KEY"),
     (["--algos", "emos", "--envs", "mo-hopper-2d-v4", "--steps", "10", "--set", "sac.lr=3"], "--set names unknown"),
+    (["--algos", "emos", "--envs", "mo-hopper-2d-v4", "--steps", "10", "--protocol", "gama=1"], "--protocol expects"),
     (["--algos", "emos", "--envs", "mo-hopper-2d-v4", "--steps", "10", "--address", "x:1"], "--address needs --backend ray"),
     (["--algos", "emos", "--envs", "mo-hopper-2d-v4"], "one of the arguments --steps --minutes is required"),
     (["--algos", "emos", "--envs", "mo-hopper-2d-v4", "--steps", "0"], "argument --steps: must be > 0"),

@@ -1,0 +1,76 @@
+"""The grid: results store, resume, failures recorded, local process pool and Ray backends."""
+
+import json
+import logging
+import os
+
+import pandas as pd
+import pytest
+
+from benchmarks.cli import main
+from benchmarks.store import ResultsStore, atomic_write_text
+
+TINY = ["--preset", "tiny", "--envs", "mo-hopper-2d-v4", "--steps", "300", "--eval-every-steps", "150",
+        "--protocol", "num_episodes=2", "--protocol", "num_conditioned_weights=6", "--protocol", "num_eum_weights=10",
+        "--wandb-mode", "disabled", "--no-progress", "--workers", "2"]
+
+
+def _records(out):
+    return {r["run_id"]: r for r in ResultsStore(out).records()}
+
+
+def test_failed_run_is_recorded_and_the_grid_goes_on(tmp_path):
+    out = tmp_path / "res"
+    rc = main(["run", "--algos", "emos", "capql", "--seeds", "0", "--out", str(out), "--set", "emos.num_parents=1",
+               *TINY])
+    assert rc == 1  # a failed run makes the command fail, after the whole grid ran
+    recs = _records(out)
+    status = {r["task"]["algo"]["algo"]: r["status"] for r in recs.values()}
+    assert status == {"emos": "failed", "capql": "finished"}
+    failed = next(r for r in recs.values() if r["status"] == "failed")
+    assert "num_parents" in failed["error"]
+    runs = pd.read_csv(out / "runs.csv")
+    assert set(runs["status"]) == {"failed", "finished"} and runs["error"].notna().sum() == 1
+    ev = pd.read_csv(out / "evaluations.csv")
+    assert set(ev["algo"]) == {"capql"} and ev["final"].sum() == 1
+    assert json.loads(ev["front"].iloc[-1])  # the front's points travel in the tidy table
+
+
+def test_resume_skips_finished_runs_and_extends_the_grid(tmp_path, caplog):
+    out = tmp_path / "res"
+    assert main(["run", "--algos", "capql", "--seeds", "0", "--out", str(out), *TINY]) == 0
+    first = _records(out)
+    assert len(first) == 1
+    (run_id, rec), = first.items()
+    caplog.clear()
+    caplog.set_level(logging.INFO, logger="benchmarks")
+    assert main(["run", "--algos", "capql", "--seeds", "0", "1", "--out", str(out), *TINY]) == 0
+    assert "2 runs in the grid, 1 already finished, 1 to run" in caplog.text
+    second = _records(out)
+    assert len(second) == 2
+    assert second[run_id]["started"] == rec["started"]  # untouched, not re-run
+    assert {r["task"]["seed"] for r in second.values()} == {0, 1}
+    assert len(pd.read_csv(out / "runs.csv")) == 2
+
+
+def test_ray_backend_on_a_local_instance(tmp_path):
+    from benchmarks.backends import run_ray
+    from benchmarks.cli import build_parser, build_tasks
+
+    args = build_parser().parse_args(["run", "--algos", "capql", "gpi-ls", "--out", str(tmp_path / "ray"), *TINY])
+    tasks = build_tasks(args)
+    store = ResultsStore(tmp_path / "ray")
+    records = run_ray(tasks, store, workers=2, progress=False)
+    assert sorted(r["status"] for r in records) == ["finished", "finished"]
+    assert all(r["pid"] != os.getpid() for r in records)  # ran in Ray worker processes
+    assert set(_records(tmp_path / "ray")) == {t.run_id for t in tasks}
+
+
+def test_atomic_write_leaves_no_partial_file(tmp_path):
+    target = tmp_path / "a.json"
+    atomic_write_text(target, "old")
+
+    with pytest.raises(TypeError):
+        atomic_write_text(target, 123)  # writing fails midway: the old content stays, no temp file left
+    assert target.read_text() == "old"
+    assert [p.name for p in tmp_path.iterdir()] == ["a.json"]

@@ -1,0 +1,63 @@
+"""The report builds figures and tables from a small results folder with known numbers."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from benchmarks.report import build_report
+from benchmarks.store import ResultsStore
+
+ENV = "mo-hopper-2d-v4"
+
+
+def _record(algo, label, seed, protocol, points_by_step, sps):
+    from benchmarks.protocol import front_metrics
+
+    rid = f"{ENV}__{algo}__min1__s{seed}__x"
+    evals = []
+    steps = sorted(points_by_step)
+    for k, step in enumerate(steps):
+        pts = np.asarray(points_by_step[step], dtype=float)
+        evals.append({"run_id": rid, "algo": algo, "variant": "", "label": label, "env": ENV, "seed": seed,
+                      "budget": "min1", "protocol": protocol, "global_step": step, "train_seconds": 10.0 * (k + 1),
+                      "final": step == steps[-1], "num_candidates": len(pts),
+                      **front_metrics(pts, [-100.0, -100.0], 50), "front": pts.tolist()})
+    return {"run_id": rid, "status": "finished", "evaluations": evals, "global_step": steps[-1],
+            "steps_per_second": sps, "train_seconds": 10.0 * len(steps), "peak_rss_mb": 100.0,
+            "task": {"label": label, "seed": seed, "budget_tag": "min1", "env": {"env_id": ENV},
+                     "algo": {"algo": algo, "variant": ""}}}
+
+
+def test_report_from_a_small_results_dir(tmp_path):
+    store = ResultsStore(tmp_path / "res")
+    for seed, shift in ((0, 0.0), (1, 10.0)):
+        store.save(_record("emos", "EMOS", seed, "frozen-obs",
+                           {1000: [[0, 0]], 2000: [[100 + shift, 0], [0, 100 + shift]]}, 2000.0))
+        store.save(_record("capql", "CAPQL", seed, "conditioned", {500: [[0, 0]], 900: [[40, 0]]}, 100.0))
+    store.save({"run_id": "broken", "status": "failed", "error": "x", "evaluations": [], "task": {}})
+    out = build_report(tmp_path / "res", tmp_path / "rep", thesis_dir=tmp_path / "no-thesis")
+    names = {p.name for p in out.iterdir()}
+    assert {"report.md", f"curves_{ENV}_min1.png", f"front_{ENV}_min1.png", "evaluations_igd.csv"} <= names
+    assert (out / f"curves_{ENV}_min1.png").stat().st_size > 10_000
+    md = (out / "report.md").read_text()
+    # HV of {(100,0),(0,100)} w.r.t. (-100,-100): 200*100 + 100*200 - 100*100 = 30,000; seed 1 (110):
+    # 210*100 + 100*210 - 100*100 = 32,000. Mean 31,000; 95% CI half-width = t(0.975, 1) * std / sqrt(2)
+    # = 12.706 * 1414.2 / 1.4142 = 12,706
+    row = next(line for line in md.splitlines() if line.startswith(f"| {ENV} | EMOS |"))
+    assert "31,000 ± 12,706" in row and "| 2 |" in row and "2,000.0" in row
+    capql_hv = 140 * 100  # single point (40, 0)
+    assert f"{capql_hv:,}" in next(line for line in md.splitlines() if line.startswith(f"| {ENV} | CAPQL |"))
+    ratio = next(line for line in md.splitlines() if line.startswith(f"| {ENV} | hypervolume |"))
+    assert f"{31000 / capql_hv:.2f}" in ratio and "n/a" in ratio  # no GPI-LS / PGMORL runs: n/a
+    ev = pd.read_csv(out / "evaluations_igd.csv")
+    # the union front of the finals is EMOS seed 1's; its own IGD is 0
+    best = ev[(ev["label"] == "EMOS") & (ev["seed"] == 1) & ev["final"]]
+    assert best["igd"].iloc[0] == pytest.approx(0.0)
+    assert (ev[ev["label"] == "CAPQL"]["igd"] > 0).all()
+
+
+def test_report_needs_finished_runs(tmp_path):
+    store = ResultsStore(tmp_path / "res")
+    store.save({"run_id": "broken", "status": "failed", "error": "x", "evaluations": [], "task": {}})
+    with pytest.raises(ValueError, match="no finished runs"):
+        build_report(tmp_path / "res")

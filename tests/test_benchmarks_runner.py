@@ -1,0 +1,78 @@
+"""Every algorithm runs through the benchmark runner on a tiny budget and is evaluated by the protocol."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from benchmarks.config import resolve_algo, resolve_env
+from benchmarks.runner import RunTask, run_one
+
+ENV = "mo-hopper-2d-v4"
+
+
+def tiny_env(env_id: str = ENV):
+    """The env's protocol with fewer episodes and weights, so a test evaluates in seconds."""
+    return dataclasses.replace(resolve_env(env_id), num_episodes=2, num_conditioned_weights=6, num_eum_weights=10)
+
+
+def task(algo: str, steps: int = 600, **kw) -> RunTask:
+    return RunTask(algo=resolve_algo(algo, "tiny", kw.pop("overrides", None)), env=kw.pop("env", tiny_env()),
+                   seed=kw.pop("seed", 0), steps=steps, eval_every_steps=kw.pop("every", 300), wandb_mode="disabled",
+                   **kw)
+
+
+@pytest.mark.parametrize("algo, protocols", [("emos", {"frozen-obs"}), ("pgmorl", {"frozen-obs", "raw-obs"}),
+                                             ("capql", {"conditioned"}), ("gpi-ls", {"conditioned"})])
+def test_every_algorithm_on_a_tiny_step_budget(algo, protocols):
+    rec = run_one(task(algo))
+    assert rec["status"] == "finished", rec.get("traceback")
+    assert 0 < rec["global_step"] <= 600 + 512  # population methods stop at their next iteration boundary
+    assert rec["steps_per_second"] > 0 and rec["peak_rss_mb"] > 0
+    assert set(rec["final"]) == protocols
+    assert rec["versions"]["morl-baselines"].startswith("1.3")
+    evals = rec["evaluations"]
+    assert {e["protocol"] for e in evals} == protocols
+    assert sum(e["final"] for e in evals) == len(protocols)  # exactly one final point per protocol
+    steps = sorted({e["global_step"] for e in evals})
+    assert steps[-1] == rec["global_step"]
+    for e in evals:
+        front = np.asarray(e["front"])
+        assert e["cardinality"] == len(front) >= 1 and e["hypervolume"] > 0
+        assert e["train_seconds"] <= rec["train_seconds"] + 1e-3
+        if e["protocol"] == "conditioned":
+            assert e["num_candidates"] == 6  # the conditioned policy at num_conditioned_weights weights
+
+
+def test_wall_clock_budget_stops_training():
+    rec = run_one(dataclasses.replace(task("capql"), steps=None, minutes=0.05, eval_every_steps=None,
+                                      eval_every_seconds=1.0))
+    assert rec["status"] == "finished", rec.get("traceback")
+    assert 3.0 <= rec["train_seconds"] < 6.0  # 3 s budget, checked every env step
+    assert len({e["global_step"] for e in rec["evaluations"]}) >= 2  # 1 s evaluation points + the final one
+
+
+def test_pgmorl_raw_protocol_is_pgmorls_own_archive():
+    rec = run_one(task("pgmorl"))
+    raw = [e for e in rec["evaluations"] if e["protocol"] == "raw-obs"]
+    frozen = [e for e in rec["evaluations"] if e["protocol"] == "frozen-obs"]
+    assert len(raw) == len(frozen) and [e["global_step"] for e in raw] == [e["global_step"] for e in frozen]
+    assert all(e["num_candidates"] >= 1 for e in raw)
+    # the frozen protocol evaluates the archive plus the 4 current agents
+    assert all(f["num_candidates"] >= r["num_candidates"] + 4 for f, r in zip(frozen, raw))
+
+
+def test_emos_variant_and_failure_is_recorded():
+    rec = run_one(task("emos@intermediate"))
+    assert rec["status"] == "finished" and rec["task"]["label"] == "EMOS[intermediate]"
+    assert rec["task"]["algo"]["params"]["adaptive_mutation"] is False
+    bad = run_one(task("emos", overrides={"emos": {"num_parents": 1}}))
+    assert bad["status"] == "failed" and "num_parents" in bad["error"] and "Traceback" in bad["traceback"]
+    small = run_one(task("emos", steps=100))
+    assert small["status"] == "failed" and "below EMOS's warm-up of 512 steps" in small["error"]
+
+
+def test_run_id_changes_with_settings_not_with_wandb():
+    a, b = task("capql"), task("capql", overrides={"capql": {"batch_size": 32}})
+    assert a.run_id != b.run_id and a.run_id.startswith(f"{ENV}__capql__steps600__s0__")
+    assert dataclasses.replace(a, wandb_mode="offline").run_id == a.run_id
