@@ -177,6 +177,27 @@ VIDEO_HELP = ("off-screen MuJoCo rendering is not available (MUJOCO_GL={gl}: {er
               "libosmesa6) and set MUJOCO_GL=osmesa, then rerun with --video")
 
 
+def _probe_rendering(env_id: str, timeout: float = 120.0) -> str | None:
+    """Render one frame of ``env_id`` off-screen in a child process; None if it works, else how to fix it.
+
+    A child process keeps a failing or crashing GL backend out of this one (MuJoCo picks its backend
+    from ``MUJOCO_GL`` once, at import).
+    """
+    import os
+    import subprocess
+
+    code = ("import mo_gymnasium as g; e = g.make(%r, render_mode='rgb_array'); e.reset(seed=0); "
+            "f = e.render(); assert f is not None and f.ndim == 3, 'render() returned no frame'" % env_id)
+    try:
+        proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return VIDEO_HELP.format(gl=os.environ.get("MUJOCO_GL"), err=f"rendering probe timed out after {timeout:.0f} s")
+    if proc.returncode == 0:
+        return None
+    lines = [ln for ln in proc.stderr.strip().splitlines() if ln.strip()]
+    return VIDEO_HELP.format(gl=os.environ.get("MUJOCO_GL"), err=lines[-1] if lines else f"exit code {proc.returncode}")
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     import os
 
@@ -194,18 +215,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else path.parent / "run"
     out.mkdir(parents=True, exist_ok=True)
     render, video_error = False, None
+    logging.getLogger("OpenGL").setLevel(logging.WARNING)
     if args.video:
         os.environ.setdefault("MUJOCO_GL", "egl")
-        try:
-            probe = mo_gym.make(pop.env_id, render_mode="rgb_array")
-            probe.reset(seed=args.seed)
-            frame = probe.render()
-            probe.close()
-            if frame is None:
-                raise RuntimeError("render() returned no frame")
-            render = True
-        except Exception as err:  # any GL failure: report how to get rendering, still run the episode
-            video_error = VIDEO_HELP.format(gl=os.environ.get("MUJOCO_GL"), err=str(err).splitlines()[0] if str(err) else type(err).__name__)
+        video_error = _probe_rendering(pop.env_id)
+        render = video_error is None
+        if not render and "mujoco" not in sys.modules:
+            os.environ.pop("MUJOCO_GL")  # a broken GL backend would stop even `import mujoco`; run without video
     env = mo_gym.make(pop.env_id, render_mode="rgb_array" if render else None)
     result = rollout(policy, env, seed=args.seed, render=render)
     env.close()

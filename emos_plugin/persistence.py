@@ -235,6 +235,7 @@ def state_dict(agent: "EMOS") -> dict:
                      "warmup_done": int(getattr(agent, "warmup_done", 0)),
                      "total_timesteps": getattr(agent, "total_timesteps", None)},
         "history": _plain(agent.history, arrays="list"),
+        "timings": _plain(getattr(agent, "timings", None)),
         "random": random_states(agent.np_random),
     }
 
@@ -321,6 +322,8 @@ def restore_state(agent: "EMOS", ckpt: dict) -> None:
     if prog.get("total_timesteps") is not None:
         agent.total_timesteps = prog["total_timesteps"]
     agent.history = list(ckpt["history"])
+    if ckpt.get("timings") is not None:
+        agent.timings = dict(ckpt["timings"])
     restore_random_states(agent.np_random, ckpt["random"])
 
 
