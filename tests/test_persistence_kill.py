@@ -1,0 +1,77 @@
+"""A training process killed with SIGKILL resumes from its last checkpoint and finishes (issue 4, section 2)."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from emos_plugin import EMOS
+from emos_plugin import persistence as P
+
+KW = dict(seed=3, pop_size=3, num_envs=2, steps_per_iteration=64, warmup_iterations=3, evolutionary_iterations=1,
+          num_minibatches=2, update_epochs=1, gamma=0.99, log=False, progress_bar=False, num_eval_episodes=1)
+GENERATIONS = 4
+
+CHILD = """
+import json, sys, time
+import numpy as np, torch
+torch.set_num_threads(1)
+from emos_plugin import EMOS
+kw, ckpt_dir, progress, total = json.loads(sys.argv[1]), sys.argv[2], sys.argv[3], int(sys.argv[4])
+agent = EMOS("mo-hopper-2d-v4", **kw)
+
+def record(a):
+    with open(progress, "a") as f:
+        f.write(json.dumps([a.global_step, a.generation, a.warmup_done]) + "\\n")
+    time.sleep(0.3)  # slow enough that the parent can kill mid-run
+
+agent.train(total, ref_point=np.array([-100.0, -100.0]), checkpoint_dir=ckpt_dir, callback=record)
+"""
+
+
+def test_sigkill_then_resume_finishes_with_valid_archive(tmp_path):
+    probe = EMOS("mo-hopper-2d-v4", **KW)
+    batch = probe.num_envs * probe.steps_per_iteration
+    total = probe.warmup_steps_needed() + GENERATIONS * batch
+    probe.env.close()
+    ckpt_dir, progress = tmp_path / "ckpt", tmp_path / "progress.jsonl"
+    env = {**os.environ, "WANDB_MODE": "disabled"}
+    child = subprocess.Popen([sys.executable, "-c", CHILD, json.dumps(KW), str(ckpt_dir), str(progress), str(total)],
+                             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.time() + 240
+        while time.time() < deadline and child.poll() is None:
+            if progress.exists() and len(progress.read_text().splitlines()) >= 4:  # warm-up done, 1 generation
+                break
+            time.sleep(0.05)
+        assert child.poll() is None, f"child ended before the kill: {child.stderr.read().decode()[-2000:]}"
+        os.kill(child.pid, signal.SIGKILL)
+        child.wait(timeout=30)
+    finally:
+        if child.poll() is None:
+            child.kill()
+    assert child.returncode == -signal.SIGKILL
+    last_seen = json.loads(progress.read_text().splitlines()[-1])
+
+    # the checkpoint left behind is complete and at least as recent as the last progress the child reported
+    ckpt = P.read_checkpoint(ckpt_dir)
+    assert ckpt["progress"]["global_step"] >= last_seen[0]
+    assert ckpt["progress"]["global_step"] < total  # killed before the end
+    assert not [p for p in os.listdir(ckpt_dir) if p != P.LATEST and not p.endswith(".tmp")]
+    lost = last_seen[0] - ckpt["progress"]["global_step"]
+    assert lost <= batch * probe.evolutionary_iterations  # at most one generation of work lost
+
+    resumed = EMOS("mo-hopper-2d-v4", **KW)
+    resumed.train(total, ref_point=np.array([-100.0, -100.0]), checkpoint_dir=ckpt_dir, resume=True)
+    assert resumed.global_step == total and resumed.generation == GENERATIONS
+    front = np.array(resumed.archive.evaluations)
+    assert len(front) >= 1 and np.all(np.isfinite(front))
+    final = P.read_checkpoint(ckpt_dir)
+    assert final["progress"]["global_step"] == total and len(final["archive"]) == len(front)
+    reloaded = EMOS.load(ckpt_dir)
+    assert np.array_equal(np.array(reloaded.archive.evaluations), front)
