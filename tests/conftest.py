@@ -12,7 +12,7 @@ import torch
 torch.set_num_threads(1)
 
 TINY = dict(num_envs=2, steps_per_iteration=128, warmup_iterations=1, evolutionary_iterations=1,
-            num_minibatches=4, update_epochs=2, log=False, progress_bar=False)
+            num_minibatches=4, update_epochs=2, num_eval_episodes=2, log=False, progress_bar=False)
 
 
 def tiny_budget(agent, generations: int) -> int:
