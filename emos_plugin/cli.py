@@ -167,6 +167,7 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--min-dwell", type=int, default=1, help="minimum steps a member acts before a switch (default: 1)")
     p.add_argument("--members", choices=["archive", "population"], default="archive")
     p.add_argument("--seed", type=int, default=0, help="seed of the episode's reset")
+    p.add_argument("--max-steps", type=int, default=None, help="end the episode after this many steps (default: env's limit)")
     p.add_argument("--out", default=None, help="output folder (default: CHECKPOINT_DIR/run)")
     p.add_argument("--video", default=None, help="also write an MP4 of the episode (needs off-screen MuJoCo rendering)")
     p.set_defaults(func=cmd_run)
@@ -205,6 +206,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     from emos_plugin.inference import Population, PopulationPolicy, parse_schedule, plot_rollout, rollout
 
+    if args.max_steps is not None and args.max_steps < 1:
+        raise ValueError(f"--max-steps must be >= 1; got {args.max_steps}")
     ckpt, path = _checkpoint_env(args.checkpoint, args.env)
     pop = Population.from_checkpoint(ckpt, members=args.members)
     weights = parse_schedule(args.schedule) if args.schedule else args.weights
@@ -223,7 +226,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         if not render and "mujoco" not in sys.modules:
             os.environ.pop("MUJOCO_GL")  # a broken GL backend would stop even `import mujoco`; run without video
     env = mo_gym.make(pop.env_id, render_mode="rgb_array" if render else None)
-    result = rollout(policy, env, seed=args.seed, render=render)
+    result = rollout(policy, env, seed=args.seed, render=render, max_steps=args.max_steps)
     env.close()
     label = args.schedule or (",".join(f"{x:g}" for x in args.weights) if args.weights else "")
     plot_rollout(result, out / "run.png", title=f"{pop.env_id}: {args.strategy} {label}".strip())

@@ -418,8 +418,11 @@ class Rollout:
 
 
 def rollout(policy: PopulationPolicy, env: gym.Env, seed: Optional[int] = None, w: Optional[np.ndarray] = None,
-            render: bool = False) -> Rollout:
-    """Run one episode of ``policy`` on ``env`` (an MO-Gymnasium env), recording rewards, members and frames."""
+            render: bool = False, max_steps: Optional[int] = None) -> Rollout:
+    """Run one episode of ``policy`` on ``env`` (an MO-Gymnasium env), recording rewards, members and frames.
+
+    The episode ends when the environment terminates or truncates, or after ``max_steps`` steps if given.
+    """
     policy.reset()
     obs, _ = env.reset(seed=seed)
     rewards, frames, done = [], [], False
@@ -428,7 +431,7 @@ def rollout(policy: PopulationPolicy, env: gym.Env, seed: Optional[int] = None, 
             frames.append(env.render())
         obs, r, terminated, truncated, _ = env.step(policy.eval(obs, w))
         rewards.append(np.asarray(r, dtype=np.float64))
-        done = terminated or truncated
+        done = terminated or truncated or (max_steps is not None and len(rewards) >= max_steps)
     weights = None if any(x is None for x in policy.weight_trace) else np.stack(policy.weight_trace)
     return Rollout(np.stack(rewards), np.asarray(policy.acting), weights,
                    [m.label for m in policy.population.members], frames)
