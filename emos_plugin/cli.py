@@ -45,7 +45,7 @@ def add_train_parser(sub: argparse._SubParsersAction) -> None:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from emos_plugin import EMOS
-    from emos_plugin.plotting import plot_fronts, write_front_csv
+    from emos_plugin.plotting import objective_names, plot_fronts, write_front_csv
 
     need = args.warmup_iterations * args.pop_size * args.num_envs * args.steps_per_iteration
     if args.steps < need:  # the same check as EMOS.check_train_args, before a wandb run is opened
@@ -67,7 +67,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     front = np.array(agent.archive.evaluations)
     write_front_csv(front, out / "front.csv")
     plot_fronts({"EMOS": front}, out / "front.png",
-                title=f"EMOS on {args.env}: {agent.global_step:,} steps, seed {args.seed}")
+                title=f"EMOS on {args.env}: {agent.global_step:,} steps, seed {args.seed}",
+                objective_names=objective_names(args.env, agent.reward_dim))
     from morl_baselines.common.performance_indicators import cardinality, expected_utility, hypervolume, sparsity
     from morl_baselines.common.weights import equally_spaced_weights
 

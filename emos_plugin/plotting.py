@@ -9,6 +9,19 @@ from typing import Mapping, Sequence
 import numpy as np
 
 
+OBJECTIVE_NAMES = {  # MO-Gymnasium's reward components (thesis 5.1)
+    "mo-hopper-2d-v4": ("forward speed", "jump height"),
+    "mo-hopper-v4": ("forward speed", "jump height", "energy"),
+    "mo-halfcheetah-v4": ("forward speed", "energy efficiency"),
+}
+
+
+def objective_names(env_id: str, reward_dim: int) -> list[str]:
+    """Axis labels of an env's objectives ("objective i" for envs without known names)."""
+    names = OBJECTIVE_NAMES.get(env_id)
+    return list(names) if names and len(names) == reward_dim else [f"objective {i + 1}" for i in range(reward_dim)]
+
+
 def write_front_csv(points: Sequence[np.ndarray], path: str | Path) -> Path:
     """Write one row per front point, columns objective_1..m (atomic: written to a temporary file first)."""
     path = Path(path)
