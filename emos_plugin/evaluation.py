@@ -62,12 +62,13 @@ def training_obs_stats(vector_env: gym.vector.SyncVectorEnv) -> ObservationStats
 
 
 def act(network: torch.nn.Module, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
-    """Actions of a MOPPONet for a batch of (already normalized) observations."""
+    """Actions of a MOPPONet for a batch of (already normalized) observations, as a numpy array."""
+    device = next(network.parameters(), torch.empty(0)).device
     with torch.no_grad():
-        x = torch.as_tensor(obs, dtype=torch.float32)
+        x = torch.as_tensor(obs, dtype=torch.float32, device=device)
         if deterministic:
-            return network.actor_mean(x).numpy()
-        return network.get_action_and_value(x)[0].numpy()
+            return network.actor_mean(x).cpu().numpy()
+        return network.get_action_and_value(x)[0].cpu().numpy()
 
 
 def evaluate_networks(
