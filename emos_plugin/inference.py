@@ -190,6 +190,18 @@ class Population:
         a = act(member.network, member.observe(obs)[None], deterministic)[0]
         return np.clip(a, self.action_low, self.action_high).astype(np.float32)
 
+    def reevaluate(self, episodes: int = 5, seed: int = 0) -> "Population":
+        """A copy whose member evaluations are measured anew: mean discounted raw return over ``episodes``
+        episodes (episode e from ``reset(seed=seed + e)``), each member with its own observation statistics."""
+        from emos_plugin.evaluation import evaluate_networks
+
+        members = []
+        for m in self.members:
+            returns = evaluate_networks([m.network], self.env_id, m.obs_stats, episodes, self.gamma, seed)[0]
+            members.append(Member(m.network, m.obs_stats, returns.mean(axis=0), m.weights, m.label))
+        return Population(members, self.env_id, self.gamma, self.reward_scale, self.action_low, self.action_high,
+                          source=f"{self.source} (re-evaluated, {episodes} episodes)")
+
     # ---------------------------------------------------------------- builders
     @classmethod
     def from_emos(cls, agent: "EMOS", members: str = "archive") -> "Population":
