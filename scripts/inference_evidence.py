@@ -71,6 +71,7 @@ METHODS = {"preference": ("preference", 1), "critic": ("critic", 1), "critic, dw
 SETS = {
     # name -> (run folder, members, re-evaluate the members first)
     "final archive": ("runs/inference", "archive", False),
+    "final population": ("runs/inference", "population", False),
     "warm-up population": ("runs/inference-warmup", "population", True),
 }
 
@@ -98,8 +99,11 @@ def evaluate_population(pop, episodes: int, switch: int) -> dict:
         per_member = np.array([[scalarized(r, schedule) for r in rs] for rs in singles])  # (P, E)
         k_avg = preference_choice(pop.evaluations, w_avg)
         k_oracle = int(np.argmax(per_member.mean(axis=1)))
-        rows = {"single for average preference": {"returns": per_member[k_avg].tolist(), "member": k_avg},
-                "single, best in hindsight": {"returns": per_member[k_oracle].tolist(), "member": k_oracle}}
+        lengths_of = result["single_lengths"]
+        rows = {"single for average preference": {"returns": per_member[k_avg].tolist(), "member": k_avg,
+                                                  "lengths": lengths_of[k_avg]},
+                "single, best in hindsight": {"returns": per_member[k_oracle].tolist(), "member": k_oracle,
+                                              "lengths": lengths_of[k_oracle]}}
         for method, (strategy, dwell) in METHODS.items():
             rets, lengths, switches, used = [], [], [], set()
             for s in seeds:
@@ -112,6 +116,7 @@ def evaluate_population(pop, episodes: int, switch: int) -> dict:
             rows[method] = {"returns": rets, "lengths": lengths, "switches": switches, "members_used": sorted(used)}
         for row in rows.values():
             row["mean"] = float(np.mean(row["returns"]))
+            row["mean_length"] = float(np.mean(row["lengths"]))
         result["scenarios"][name] = rows
     env.close()
     return result
@@ -188,7 +193,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
                                  f"{data['rate_before'][0]:.2f} / {data['rate_before'][1]:.2f} | "
                                  f"{data['rate_after'][0]:.2f} / {data['rate_after'][1]:.2f} |")
             if seed == args.seeds[0]:
-                tag = set_name.split()[0].replace("-", "")
+                tag = set_name.replace(" ", "-")
                 fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)
                 for name, data in rates.items():
                     for j, ax in enumerate(axes):
@@ -218,7 +223,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             cells = []
             for method in methods:
                 vals = [r["scenarios"][name][method]["mean"] for r in results[set_name].values()]
-                cells.append(f"{np.mean(vals):.1f} ({' / '.join(f'{v:.0f}' for v in vals)})")
+                lens = [r["scenarios"][name][method]["mean_length"] for r in results[set_name].values()]
+                cells.append(f"{np.mean(vals):.1f} ({' / '.join(f'{v:.0f}' for v in vals)}) [{np.mean(lens):.0f}]")
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
         lines.append("")
         fig, axes = plt.subplots(1, len(names), figsize=(4 * len(names), 3.6))
@@ -232,7 +238,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             ax.grid(alpha=0.3, axis="y")
         np.atleast_1d(axes)[0].set_ylabel("sum_t w(t) . r_t (mean of 3 seeds, dots: seeds)", fontsize=8)
         fig.tight_layout()
-        fig.savefig(figs / f"inference-comparison-{set_name.split()[0].replace('-', '')}.png", dpi=110)
+        fig.savefig(figs / f"inference-comparison-{set_name.replace(' ', '-')}.png", dpi=110)
         plt.close(fig)
     lines += ["| set | seed | run | mean episode length | reward/step before switch (speed / height) | "
               "after switch |", "|---|---|---|---|---|---|", *rate_rows]
