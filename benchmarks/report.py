@@ -118,13 +118,13 @@ def plot_curves(ev, env: str, budget: str, path: Path, thesis_dir: Path | None, 
 
     g = ev[(ev["env"] == env) & (ev["budget"] == budget)]
     keys = sorted({(lab, proto) for lab, proto in zip(g["label"], g["protocol"])})
-    colors = _colors([curve_label(*k) for k in keys] + [f"thesis {a}" for a in THESIS_ALGOS])
+    colors = _colors(sorted(set(g["label"]) | set(THESIS_ALGOS)))
     fig, axes = plt.subplots(2, 3, figsize=(15, 8))
     for col, metric in enumerate(CURVE_METRICS):
         for row, (xcol, xlabel, scale) in enumerate((("global_step", "environment steps", 1.0),
                                                      ("train_seconds", "training wall-clock (minutes)", 1 / 60))):
             ax = axes[row, col]
-            xmax = 0.0
+            xmax, shown = 0.0, []
             for lab, proto in keys:
                 runs = g[(g["label"] == lab) & (g["protocol"] == proto)]
                 curves = []
@@ -136,9 +136,10 @@ def plot_curves(ev, env: str, budget: str, path: Path, thesis_dir: Path | None, 
                 x, mean, half = band(curves)
                 name = curve_label(lab, proto)
                 ls = ":" if proto == "raw-obs" else "-"
-                ax.plot(x, mean, ls, color=colors[name], label=f"{name} (n={len(curves)})", marker="o", ms=3)
+                ax.plot(x, mean, ls, color=colors[lab], label=f"{name} (n={len(curves)})", lw=2)
                 if np.isfinite(half).any():
-                    ax.fill_between(x, mean - half, mean + half, color=colors[name], alpha=0.2)
+                    ax.fill_between(x, mean - half, mean + half, color=colors[lab], alpha=0.15)
+                shown.extend(mean)
                 xmax = max(xmax, max(c[0].max() for c in curves))
             if row == 0 and thesis_dir is not None and thesis_key:
                 for lab, algo in THESIS_ALGOS.items():
@@ -147,8 +148,13 @@ def plot_curves(ev, env: str, budget: str, path: Path, thesis_dir: Path | None, 
                         continue
                     keep = tc[0] <= max(xmax, 1.0) * 1.05
                     if keep.any():
-                        ax.plot(tc[0][keep], tc[1][keep], "--", marker="x", ms=4, color=colors[f"thesis {lab}"],
+                        ax.plot(tc[0][keep], tc[1][keep], "--", marker="x", ms=5, color=colors[lab],
                                 label=f"thesis {lab}")
+                        shown.extend(tc[1][keep])
+            if shown:  # axes follow the means; wide 2-seed CI bands are cut at the frame
+                lo, hi = float(np.nanmin(shown)), float(np.nanmax(shown))
+                pad = 0.25 * (hi - lo) if hi > lo else max(1.0, abs(hi) * 0.25)
+                ax.set_ylim(lo - pad, hi + pad)
             ax.set_xlabel(xlabel)
             ax.set_ylabel(CURVE_METRICS[metric][1])
             ax.grid(alpha=0.3)
@@ -193,20 +199,22 @@ def summary_tables(ev, runs, budget: str) -> str:
     g = ev[(ev["budget"] == budget) & ev["final"]]
     digits = {"hypervolume": 0, "eum": 1, "sparsity": 1, "cardinality": 1, "igd": 2}
     lines = [f"#### Budget `{budget}` (final evaluation of each run)", "",
-             "| env | algorithm | seeds | env steps | steps/s | " + " | ".join(TABLE_METRICS) + " |",
-             "|---|---|---|---|---|" + "---|" * len(TABLE_METRICS)]
+             "| env | algorithm | seeds | env steps | train min | steps/s | " + " | ".join(TABLE_METRICS) + " |",
+             "|---|---|---|---|---|---|" + "---|" * len(TABLE_METRICS)]
     means: dict = {}
     for (env, lab, proto), rows in g.groupby(["env", "label", "protocol"]):
         name = curve_label(lab, proto)
         r = runs[runs["run_id"].isin(rows["run_id"])]
         steps, _, n = mean_ci(r["global_step"])
         sps, sps_h, _ = mean_ci(r["steps_per_second"])
+        train_min = mean_ci(r["train_seconds"] / 60.0)[0]
         cells = []
         for m in TABLE_METRICS:
             mu, h, _ = mean_ci(rows[m])
             means[(env, name, m)] = mu
             cells.append(_fmt(mu, h, digits[m]))
-        lines.append(f"| {env} | {name} | {n} | {steps:,.0f} | {_fmt(sps, sps_h, 1)} | " + " | ".join(cells) + " |")
+        lines.append(f"| {env} | {name} | {n} | {steps:,.0f} | {train_min:.1f} | {_fmt(sps, sps_h, 1)} | "
+                     + " | ".join(cells) + " |")
     lines += ["", "Ratios of means, EMOS / baseline (HV and EUM: > 1 means EMOS is better; IGD: < 1 means EMOS "
               "is better; n/a when a value is negative or missing):", "",
               "| env | metric | " + " | ".join(f"EMOS/{b}" for b in BASELINES) + " |",
