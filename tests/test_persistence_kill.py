@@ -56,7 +56,9 @@ def test_sigkill_then_resume_finishes_with_valid_archive(tmp_path):
         if child.poll() is None:
             child.kill()
     assert child.returncode == -signal.SIGKILL
-    last_seen = json.loads(progress.read_text().splitlines()[-1])
+    text = progress.read_text()
+    complete = text.splitlines() if text.endswith("\n") else text.splitlines()[:-1]  # a kill may cut the last line
+    last_seen = json.loads(complete[-1])
 
     # the checkpoint left behind is complete and at least as recent as the last progress the child reported
     ckpt = P.read_checkpoint(ckpt_dir)
