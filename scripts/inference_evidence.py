@@ -1,15 +1,19 @@
 """Evidence for per-step policy selection at inference (issue 4, section 4; docs/inference.md).
 
-Two steps, both resumable and deterministic:
+Deterministic steps (training resumes from its checkpoints when re-run):
 
     python scripts/inference_evidence.py train --seeds 0 1 2 --steps 600000 --out runs/inference
-    python scripts/inference_evidence.py evaluate --seeds 0 1 2 --out runs/inference --docs docs
+    python scripts/inference_evidence.py train --seeds 0 1 2 --steps 393216 --out runs/inference-warmup
+    python scripts/inference_evidence.py evaluate --seeds 0 1 2 --episodes 10 --docs docs
 
-``train`` trains one EMOS population per seed on mo-hopper-2d-v4 (scaled-down warm-up), with a
-checkpoint folder per seed (re-running it resumes). ``evaluate`` loads the checkpoints and
-measures, over evaluation episodes with a preference that switches mid-episode:
-(a) the best single archive member for the average preference, (b) ``preference`` selection,
-(c) ``critic`` selection; writes ``results.json``, a Markdown table and the figures.
+``train`` trains one EMOS population per seed on mo-hopper-2d-v4 (scaled-down warm-up of 12
+iterations = 393,216 steps), with a checkpoint folder per seed; with ``--steps 393216`` it stops
+at the end of the warm-up (the same networks as the warm-up of the longer run). ``evaluate``
+loads the final archives, the final populations and the warm-up populations and measures, over
+episodes with a preference that is fixed or switches mid-episode, the scalarised return of
+(a) the best single member for the average preference, (b) ``preference`` selection and
+(c) ``critic`` selection; it writes ``results.json`` and ``table.md`` into ``--out`` and the
+figures into ``DOCS/figures``.
 """
 
 from __future__ import annotations
@@ -70,9 +74,9 @@ METHODS = {"preference": ("preference", 1), "critic": ("critic", 1), "critic, dw
 
 SETS = {
     # name -> (run folder, members, re-evaluate the members first)
-    "final archive": ("runs/inference", "archive", False),
-    "final population": ("runs/inference", "population", False),
-    "warm-up population": ("runs/inference-warmup", "population", True),
+    "final archive": ("out", "archive", False),
+    "final population": ("out", "population", False),
+    "warm-up population": ("warmup_out", "population", True),
 }
 
 
@@ -177,8 +181,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     figs.mkdir(parents=True, exist_ok=True)
     results, lines, rate_rows = {}, [], []
     for set_name in args.sets:
-        folder, members, reevaluate = SETS[set_name]
-        results[set_name] = {}
+        folder_arg, members, reevaluate = SETS[set_name]
+        folder = getattr(args, folder_arg)
+        results[set_name], all_rates, sizes = {}, {}, {}
         for seed in args.seeds:
             pop = load_population(folder, seed, members, reevaluate)
             res = evaluate_population(pop, args.episodes, args.switch)
@@ -192,27 +197,34 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
                 rate_rows.append(f"| {set_name} | {seed} | {name} | {np.mean(data['lengths']):.0f} | "
                                  f"{data['rate_before'][0]:.2f} / {data['rate_before'][1]:.2f} | "
                                  f"{data['rate_after'][0]:.2f} / {data['rate_after'][1]:.2f} |")
-            if seed == args.seeds[0]:
-                tag = set_name.replace(" ", "-")
-                fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)
-                for name, data in rates.items():
-                    for j, ax in enumerate(axes):
-                        ax.plot(np.arange(1000), _smooth(data["rates"][:, j], args.window), label=name)
-                for ax, title in zip(axes, ["forward speed reward per step", "jump height reward per step"]):
-                    ax.axvline(args.switch, color="k", ls="--", lw=0.8)
-                    ax.set_title(title, fontsize=9)
-                    ax.set_xlabel("time step")
-                    ax.set_xlim(0, max(max(d["lengths"]) for d in rates.values()) + 10)
-                    ax.grid(alpha=0.3)
-                axes[0].legend(fontsize=7)
-                fig.suptitle(f"{ENV_ID}, {set_name}, seed {seed}: preference (0.9, 0.1) -> (0.1, 0.9) at step "
-                             f"{args.switch} ({args.episodes} episodes, {args.window}-step moving mean)", fontsize=9)
-                fig.tight_layout()
-                fig.savefig(figs / f"inference-reward-rates-{tag}.png", dpi=110)
-                plt.close(fig)
-                plot_rollout(rates["preference selection, switching"]["example"], figs / f"inference-switch-episode-{tag}.png",
-                             title=f"{set_name}, seed {seed}: preference (0.9, 0.1) -> (0.1, 0.9) at step {args.switch}",
-                             objective_names=["forward speed", "jump height"])
+            all_rates[seed], sizes[seed] = rates, len(pop)
+        # figures: reward rates of every seed (one row each); the example episode of the seed with most members
+        tag = set_name.replace(" ", "-")
+        fig, axes = plt.subplots(len(args.seeds), 2, figsize=(10, 2.6 * len(args.seeds) + 0.6), squeeze=False)
+        for row, seed in enumerate(args.seeds):
+            rates = all_rates[seed]
+            for name, data in rates.items():
+                for j in range(2):
+                    axes[row, j].plot(np.arange(1000), _smooth(data["rates"][:, j], args.window), label=name)
+            for j, title in enumerate(["forward speed reward per step", "jump height reward per step"]):
+                ax = axes[row, j]
+                ax.axvline(args.switch, color="k", ls="--", lw=0.8)
+                ax.set_title(f"seed {seed} ({sizes[seed]} members): {title}", fontsize=8)
+                ax.set_xlim(0, max(max(d["lengths"]) for d in rates.values()) + 10)
+                ax.grid(alpha=0.3)
+        axes[0, 0].legend(fontsize=7)
+        for ax in axes[-1]:
+            ax.set_xlabel("time step")
+        fig.suptitle(f"{ENV_ID}, {set_name}: preference (0.9, 0.1) -> (0.1, 0.9) at step {args.switch} "
+                     f"({args.episodes} episodes, {args.window}-step moving mean; NaN once every episode ended)", fontsize=9)
+        fig.tight_layout()
+        fig.savefig(figs / f"inference-reward-rates-{tag}.png", dpi=110)
+        plt.close(fig)
+        shown = max(args.seeds, key=lambda s_: sizes[s_])
+        plot_rollout(all_rates[shown]["preference selection, switching"]["example"],
+                     figs / f"inference-switch-episode-{tag}.png",
+                     title=f"{set_name}, seed {shown}: preference (0.9, 0.1) -> (0.1, 0.9) at step {args.switch}",
+                     objective_names=["forward speed", "jump height"])
         # table: mean over episodes per seed; mean over seeds (per-seed values)
         first = next(iter(results[set_name].values()))
         names, methods = list(first["scenarios"]), list(first["scenarios"][next(iter(first["scenarios"]))])
@@ -261,7 +273,8 @@ def main(argv: list[str] | None = None) -> int:
     p.set_defaults(func=cmd_train)
     p = sub.add_parser("evaluate", help="compare single members, preference and critic selection; table and figures")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    p.add_argument("--out", default="runs/inference")
+    p.add_argument("--out", default="runs/inference", help="folder of the full runs (seedS/latest.pt); results go here")
+    p.add_argument("--warmup-out", default="runs/inference-warmup", help="folder of the warm-up-only runs")
     p.add_argument("--docs", default="docs", help="folder of the figures (DOCS/figures)")
     p.add_argument("--episodes", type=int, default=5, help="episodes per method, scenario and seed")
     p.add_argument("--switch", type=int, default=100, help="step at which the preference changes")
