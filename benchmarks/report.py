@@ -226,26 +226,6 @@ def summary_tables(ev, runs, budget: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def steps_table(ev, budget: str, at_steps: list[int]) -> str:
-    """Markdown: metrics at fixed env-step counts (last evaluation at or below the count), mean ± 95% CI."""
-    g = ev[ev["budget"] == budget]
-    lines = [f"#### Budget `{budget}`: values at fixed env steps (last evaluation point at or below)", "",
-             "| env | algorithm | steps | seeds | hypervolume | eum |", "|---|---|---|---|---|---|"]
-    for (env, lab, proto), rows in g.groupby(["env", "label", "protocol"]):
-        for s in at_steps:
-            vals = {m: [] for m in ("hypervolume", "eum")}
-            for _, r in rows.groupby("run_id"):
-                r = r[r["global_step"] <= s].sort_values("global_step")
-                if len(r) and r["global_step"].max() >= 0.8 * s:
-                    for m in vals:
-                        vals[m].append(r[m].iloc[-1])
-            if vals["hypervolume"]:
-                hv, eu = mean_ci(vals["hypervolume"]), mean_ci(vals["eum"])
-                lines.append(f"| {env} | {curve_label(lab, proto)} | {s:,} | {hv[2]} | {_fmt(hv[0], hv[1], 0)} | "
-                             f"{_fmt(eu[0], eu[1], 1)} |")
-    return "\n".join(lines) + "\n"
-
-
 def build_report(dir_: str | Path, out: str | Path | None = None, thesis_dir: str | Path | None = None) -> Path:
     """Write ``report.md``, ``curves_*.png``, ``front_*.png`` and ``evaluations_igd.csv`` into ``out``."""
     dir_ = Path(dir_)
