@@ -76,3 +76,11 @@ def test_run_id_changes_with_settings_not_with_wandb():
     a, b = task("capql"), task("capql", overrides={"capql": {"batch_size": 32}})
     assert a.run_id != b.run_id and a.run_id.startswith(f"{ENV}__capql__steps600__s0__")
     assert dataclasses.replace(a, wandb_mode="offline").run_id == a.run_id
+
+
+def test_three_objective_env():
+    rec = run_one(task("pgmorl", env=tiny_env("mo-hopper-v4")))
+    assert rec["status"] == "finished", rec.get("traceback")
+    assert rec["task"]["env"]["ref_point"] == [-100.0, -100.0, -100.0]
+    assert all(len(p) == 3 for e in rec["evaluations"] for p in e["front"])
+    assert rec["final"]["frozen-obs"]["hypervolume"] > 0
