@@ -79,8 +79,8 @@ def test_run_id_changes_with_settings_not_with_wandb():
 
 
 def test_three_objective_env():
-    rec = run_one(task("pgmorl", env=tiny_env("mo-hopper-v4")))
+    rec = run_one(task("capql", env=tiny_env("mo-hopper-v4")))
     assert rec["status"] == "finished", rec.get("traceback")
-    assert rec["task"]["env"]["ref_point"] == [-100.0, -100.0, -100.0]
+    assert tuple(rec["task"]["env"]["ref_point"]) == (-100.0, -100.0, -100.0)
     assert all(len(p) == 3 for e in rec["evaluations"] for p in e["front"])
-    assert rec["final"]["frozen-obs"]["hypervolume"] > 0
+    assert rec["final"]["conditioned"]["hypervolume"] > 0
