@@ -32,7 +32,10 @@ import torch
 logger = logging.getLogger("inference_evidence")
 
 ENV_ID = "mo-hopper-2d-v4"
-TRAIN = dict(pop_size=4, num_envs=4, steps_per_iteration=2048, warmup_iterations=12, evolutionary_iterations=8,
+# short names of the two objectives (for scenario names and plots)
+OBJECTIVES = {"mo-hopper-2d-v4": ("speed", "height"), "mo-halfcheetah-v4": ("speed", "energy")}
+WARMUP_ITERATIONS = {"mo-hopper-2d-v4": 12, "mo-halfcheetah-v4": 8}
+TRAIN = dict(pop_size=4, num_envs=4, steps_per_iteration=2048, evolutionary_iterations=8,
              gamma=0.99)
 REF_POINT = [-100.0, -100.0]
 
@@ -42,7 +45,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     for seed in args.seeds:
         ckpt_dir = Path(args.out) / f"seed{seed}"
-        agent = EMOS(args.env, seed=seed, log=False, progress_bar=False, **TRAIN)
+        agent = EMOS(args.env, seed=seed, log=False, progress_bar=False, warmup_iterations=WARMUP_ITERATIONS[args.env],
+                     **TRAIN)
         t0 = time.time()
         agent.train(args.steps, ref_point=np.array(REF_POINT), checkpoint_dir=ckpt_dir, resume=True)
         logger.info("seed %d: %d steps, %d generations, %.0f s; front %s", seed, agent.global_step, agent.generation,
@@ -50,14 +54,15 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def scenarios(switch: int, horizon: int) -> dict:
-    """name -> (weights at step t, the time-average preference over the horizon)."""
+def scenarios(switch: int, horizon: int, names: tuple = ("speed", "height")) -> dict:
+    """name -> (weights at step t, the time-average preference over the horizon); the first is first->second."""
     from emos_plugin.inference import piecewise_schedule
 
-    speed, height, balanced = (0.9, 0.1), (0.1, 0.9), (0.5, 0.5)
+    first, second, balanced = (0.9, 0.1), (0.1, 0.9), (0.5, 0.5)
+    a, b = names
     out = {
-        "speed->height": piecewise_schedule([(0, speed), (switch, height)]),
-        "height->speed": piecewise_schedule([(0, height), (switch, speed)]),
+        f"{a}->{b}": piecewise_schedule([(0, first), (switch, second)]),
+        f"{b}->{a}": piecewise_schedule([(0, second), (switch, first)]),
         "balanced (fixed)": piecewise_schedule([(0, balanced)]),
     }
     return {name: (fn, np.mean([fn(t) for t in range(horizon)], axis=0)) for name, fn in out.items()}
@@ -99,7 +104,7 @@ def evaluate_population(pop, episodes: int, switch: int) -> dict:
                for k in range(len(pop))]
     result = {"members": [m.label for m in pop.members], "evaluations": pop.evaluations.tolist(),
               "single_lengths": [[len(r) for r in rs] for rs in singles], "scenarios": {}}
-    for name, (schedule, w_avg) in scenarios(switch, 2 * switch).items():
+    for name, (schedule, w_avg) in scenarios(switch, 2 * switch, OBJECTIVES[pop.env_id]).items():
         per_member = np.array([[scalarized(r, schedule) for r in rs] for rs in singles])  # (P, E)
         k_avg = preference_choice(pop.evaluations, w_avg)
         k_oracle = int(np.argmax(per_member.mean(axis=1)))
@@ -127,17 +132,18 @@ def evaluate_population(pop, episodes: int, switch: int) -> dict:
 
 
 def reward_rates(pop, episodes: int, switch: int) -> dict:
-    """Mean per-step rewards (1000, m) over episodes of preference selection speed->height, and of the
+    """Mean per-step rewards (1000, m) over episodes of preference selection first->second, and of the
     members that preference picks for the first and for the second preference alone (NaN after episodes end)."""
     import mo_gymnasium as mo_gym
 
     from emos_plugin.inference import PopulationPolicy, rollout
 
     env = mo_gym.make(pop.env_id)
-    schedule = scenarios(switch, 2 * switch)["speed->height"][0]
+    a, b = OBJECTIVES[pop.env_id]
+    schedule = next(iter(scenarios(switch, 2 * switch, (a, b)).values()))[0]
     runs = {"preference selection, switching": lambda: PopulationPolicy(pop, "preference", weights=schedule),
-            "speed member alone": lambda: PopulationPolicy(pop, "preference", weights=schedule(0)),
-            "height member alone": lambda: PopulationPolicy(pop, "preference", weights=schedule(switch))}
+            f"{a} member alone": lambda: PopulationPolicy(pop, "preference", weights=schedule(0)),
+            f"{b} member alone": lambda: PopulationPolicy(pop, "preference", weights=schedule(switch))}
     out = {}
     for name, make in runs.items():
         rows, example, lengths = [], None, []
@@ -178,6 +184,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from emos_plugin.inference import plot_rollout
 
     out, figs = Path(args.out), Path(args.docs) / "figures"
+    prefix = "inference" if args.env == ENV_ID else "inference-" + args.env.split("-")[1]
     figs.mkdir(parents=True, exist_ok=True)
     results, lines, rate_rows = {}, [], []
     for set_name in args.sets:
@@ -206,7 +213,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             for name, data in rates.items():
                 for j in range(2):
                     axes[row, j].plot(np.arange(1000), _smooth(data["rates"][:, j], args.window), label=name)
-            for j, title in enumerate(["forward speed reward per step", "jump height reward per step"]):
+            for j, title in enumerate([f"{n} reward per step" for n in OBJECTIVES[args.env]]):
                 ax = axes[row, j]
                 ax.axvline(args.switch, color="k", ls="--", lw=0.8)
                 ax.set_title(f"seed {seed} ({sizes[seed]} members): {title}", fontsize=8)
@@ -215,16 +222,16 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         axes[0, 0].legend(fontsize=7)
         for ax in axes[-1]:
             ax.set_xlabel("time step")
-        fig.suptitle(f"{ENV_ID}, {set_name}: preference (0.9, 0.1) -> (0.1, 0.9) at step {args.switch} "
+        fig.suptitle(f"{args.env}, {set_name}: preference (0.9, 0.1) -> (0.1, 0.9) at step {args.switch} "
                      f"({args.episodes} episodes, {args.window}-step moving mean; NaN once every episode ended)", fontsize=9)
         fig.tight_layout()
-        fig.savefig(figs / f"inference-reward-rates-{tag}.png", dpi=110)
+        fig.savefig(figs / f"{prefix}-reward-rates-{tag}.png", dpi=110)
         plt.close(fig)
         shown = max(args.seeds, key=lambda s_: sizes[s_])
         plot_rollout(all_rates[shown]["preference selection, switching"]["example"],
-                     figs / f"inference-switch-episode-{tag}.png",
+                     figs / f"{prefix}-switch-episode-{tag}.png",
                      title=f"{set_name}, seed {shown}: preference (0.9, 0.1) -> (0.1, 0.9) at step {args.switch}",
-                     objective_names=["forward speed", "jump height"])
+                     objective_names=list(OBJECTIVES[args.env]))
         # table: mean over episodes per seed; mean over seeds (per-seed values)
         first = next(iter(results[set_name].values()))
         names, methods = list(first["scenarios"]), list(first["scenarios"][next(iter(first["scenarios"]))])
@@ -250,14 +257,15 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             ax.grid(alpha=0.3, axis="y")
         np.atleast_1d(axes)[0].set_ylabel("sum_t w(t) . r_t (mean of 3 seeds, dots: seeds)", fontsize=8)
         fig.tight_layout()
-        fig.savefig(figs / f"inference-comparison-{set_name.replace(' ', '-')}.png", dpi=110)
+        fig.savefig(figs / f"{prefix}-comparison-{set_name.replace(' ', '-')}.png", dpi=110)
         plt.close(fig)
-    lines += ["| set | seed | run | mean episode length | reward/step before switch (speed / height) | "
+    lines += [f"| set | seed | run | mean episode length | reward/step before switch ({' / '.join(OBJECTIVES[args.env])}) | "
               "after switch |", "|---|---|---|---|---|---|", *rate_rows]
     table = "\n".join(lines)
     (out / "table.md").write_text(table + "\n")
-    (out / "results.json").write_text(json.dumps({"env": ENV_ID, "episodes": args.episodes, "switch_step": args.switch,
-                                                  "train": TRAIN, "results": results}, indent=2))
+    (out / "results.json").write_text(json.dumps({"env": args.env, "episodes": args.episodes, "switch_step": args.switch,
+                                                  "train": {**TRAIN, "warmup_iterations": WARMUP_ITERATIONS[args.env]},
+                                                  "results": results}, indent=2))
     logger.info("\n%s", table)
     return 0
 
@@ -275,6 +283,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--out", default="runs/inference", help="folder of the full runs (seedS/latest.pt); results go here")
     p.add_argument("--warmup-out", default="runs/inference-warmup", help="folder of the warm-up-only runs")
+    p.add_argument("--env", default=ENV_ID, choices=list(OBJECTIVES), help="environment the runs were trained on")
     p.add_argument("--docs", default="docs", help="folder of the figures (DOCS/figures)")
     p.add_argument("--episodes", type=int, default=5, help="episodes per method, scenario and seed")
     p.add_argument("--switch", type=int, default=100, help="step at which the preference changes")
