@@ -224,7 +224,11 @@ class Population:
 
     @classmethod
     def from_checkpoint(cls, path: Union[str, os.PathLike, dict], members: str = "archive") -> "Population":
-        """Members of a checkpoint (file, folder with latest.pt, or a dict from ``read_checkpoint``), without building EMOS."""
+        """Members of a checkpoint (file, folder with latest.pt, or a dict from ``read_checkpoint``), without building EMOS.
+
+        Evaluations are the ones stored: the last evaluation of the run (during the warm-up, the one at
+        step 0); :meth:`reevaluate` measures them anew.
+        """
         from emos_plugin import persistence as P
 
         _check_member_set(members)
