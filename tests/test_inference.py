@@ -249,3 +249,14 @@ def test_rollout_records_rewards_members_and_weights(trained):
     assert result.acting.shape == (T,) and result.weights.shape == (T, 2)
     assert result.weights[:5].tolist() == [[1.0, 0.0]] * min(5, T)
     assert result.scalarized_return() == pytest.approx(float((result.weights * result.rewards).sum()))
+
+
+def test_reevaluate_measures_members_with_their_own_statistics(trained):
+    from emos_plugin.evaluation import evaluate_networks
+
+    pop = Population.from_emos(trained, members="population")
+    fresh = pop.reevaluate(episodes=2, seed=11)
+    expected = evaluate_networks([trained.agents[0].networks], trained.env_id, trained.obs_stats(), 2, 0.99, 11)[0]
+    np.testing.assert_allclose(fresh.evaluations[0], expected.mean(axis=0))
+    assert fresh.evaluations.shape == pop.evaluations.shape and len(fresh) == len(trained.agents)
+    assert fresh.members[1].network is pop.members[1].network  # same policies, new evaluations
