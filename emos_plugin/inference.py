@@ -179,9 +179,12 @@ class Population:
 
     def values(self, obs: np.ndarray) -> np.ndarray:
         """(P, m) critic values V_i(s) of every member at one raw observation, in raw reward units."""
+        out = []
         with th.no_grad():
-            out = [m.network.get_value(th.as_tensor(m.observe(obs)[None], dtype=th.float32))[0].numpy()
-                   for m in self.members]
+            for m in self.members:
+                device = next(m.network.parameters(), th.empty(0)).device
+                x = th.as_tensor(m.observe(obs)[None], dtype=th.float32, device=device)
+                out.append(m.network.get_value(x)[0].cpu().numpy())
         return np.stack(out).astype(np.float64) * self.reward_scale
 
     def action(self, index: int, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
