@@ -159,9 +159,10 @@ def reward_scale(stats: list[dict]) -> np.ndarray:
 
 # --------------------------------------------------------------------------- random states
 def random_states(generator: np.random.Generator) -> dict:
-    """States of the run's numpy generator, torch's global CPU generator and Python's ``random``."""
+    """States of the run's numpy generator, torch's CPU (and CUDA, when available) generators and Python's ``random``."""
     version, internal, gauss = random.getstate()
-    return {"numpy": _plain(generator.bit_generator.state), "torch": th.get_rng_state().clone(),
+    cuda = [t.clone() for t in th.cuda.get_rng_state_all()] if th.cuda.is_available() else []
+    return {"numpy": _plain(generator.bit_generator.state), "torch": th.get_rng_state().clone(), "torch_cuda": cuda,
             "python": [version, list(internal), gauss]}
 
 
@@ -169,6 +170,9 @@ def restore_random_states(generator: np.random.Generator, states: dict) -> None:
     """Restore :func:`random_states` in place (the generator object shared with the MOPPO members is kept)."""
     generator.bit_generator.state = states["numpy"]
     th.set_rng_state(states["torch"])
+    cuda = states.get("torch_cuda") or []
+    if cuda and th.cuda.is_available() and len(cuda) == th.cuda.device_count():
+        th.cuda.set_rng_state_all(cuda)
     version, internal, gauss = states["python"]
     random.setstate((version, tuple(internal), gauss))
 
