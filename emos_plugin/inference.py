@@ -37,6 +37,7 @@ from morl_baselines.common.morl_algorithm import MOPolicy
 
 from emos_plugin import selection as sel
 from emos_plugin.evaluation import ObservationStats, act
+from emos_plugin.plotting import save_figure
 
 if TYPE_CHECKING:  # pragma: no cover
     from emos_plugin.emos import EMOS
@@ -497,9 +498,4 @@ def plot_rollout(result: Rollout, path: Union[str, os.PathLike], title: str = ""
         axes[2].set_ylabel("weight")
         axes[2].legend(loc="upper left", fontsize=7)
     axes[-1].set_xlabel("time step")
-    fig.tight_layout()
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(path)
-    return path
+    return save_figure(fig, path, dpi=110)

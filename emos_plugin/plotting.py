@@ -65,9 +65,17 @@ def plot_fronts(fronts: Mapping[str, Sequence[np.ndarray]], path: str | Path, ti
     ax.set_title(title)
     ax.legend()
     ax.grid(alpha=0.3)
+    return save_figure(fig, path, dpi=120)
+
+
+def save_figure(fig, path: str | Path, dpi: int = 120) -> Path:
+    """Lay out, write (atomically: a temporary file, then a rename) and close a matplotlib figure."""
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
     fig.tight_layout()
     tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=120)
+    fig.savefig(tmp, dpi=dpi)
     plt.close(fig)
     tmp.replace(path)
     return path
