@@ -226,6 +226,20 @@ def summary_tables(ev, runs, budget: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def runs_table(ev, runs, budget: str) -> str:
+    """Markdown: one row per run (final evaluation), so per-seed differences stay visible."""
+    g = ev[(ev["budget"] == budget) & ev["final"]].merge(
+        runs[["run_id", "steps_per_second", "train_seconds", "peak_rss_mb"]], on="run_id", suffixes=("", "_run"))
+    lines = [f"#### Budget `{budget}`: every run", "",
+             "| env | algorithm | seed | env steps | train min | steps/s | peak RSS MB | hypervolume | eum | cardinality |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for _, r in g.sort_values(["env", "label", "protocol", "seed"]).iterrows():
+        lines.append(f"| {r['env']} | {curve_label(r['label'], r['protocol'])} | {r['seed']} | {r['global_step']:,} | "
+                     f"{r['train_seconds_run'] / 60:.1f} | {r['steps_per_second']:.1f} | {r['peak_rss_mb']:.0f} | "
+                     f"{r['hypervolume']:,.0f} | {r['eum']:.1f} | {r['cardinality']} |")
+    return "\n".join(lines) + "\n"
+
+
 def build_report(dir_: str | Path, out: str | Path | None = None, thesis_dir: str | Path | None = None) -> Path:
     """Write ``report.md``, ``curves_*.png``, ``front_*.png`` and ``evaluations_igd.csv`` into ``out``."""
     dir_ = Path(dir_)
@@ -246,6 +260,7 @@ def build_report(dir_: str | Path, out: str | Path | None = None, thesis_dir: st
             f = plot_best_fronts(ev, env, budget, out / f"front_{tag}.png")
             parts += [f"### {env}, {budget}", "", f"![curves]({c.name})", "", f"![fronts]({f.name})", ""]
         parts.append(summary_tables(ev, runs, budget))
+        parts.append(runs_table(ev, runs, budget))
     csv = ev.assign(front=[json.dumps(f) for f in ev["front"]]).to_csv(index=False)
     atomic_write_text(out / "evaluations_igd.csv", csv)
     atomic_write_text(out / "report.md", "\n".join(parts))
