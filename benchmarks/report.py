@@ -47,14 +47,23 @@ def mean_ci(values) -> tuple[float, float, int]:
 
 
 def band(curves: list[tuple[np.ndarray, np.ndarray]], num: int = 60) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Mean and 95% CI half-width over seeds on a common x grid (linear interpolation, up to the shortest run)."""
-    hi = min(x.max() for x, _ in curves)
-    lo = max(x.min() for x, _ in curves)
-    grid = np.linspace(lo, hi, num) if hi > lo else np.array([hi])
-    ys = np.array([np.interp(grid, x, y) for x, y in curves])
-    mean = ys.mean(axis=0)
-    half = t_critical(len(curves)) * ys.std(axis=0, ddof=1) / np.sqrt(len(curves)) if len(curves) > 1 \
-        else np.full_like(mean, np.nan)
+    """Mean and 95% CI half-width over seeds on a common x grid.
+
+    Each seed's curve is interpolated linearly inside its own x range; a grid point gets a value
+    where at least min(2, seeds) seeds cover it (NaN elsewhere), so runs that log at different
+    steps still overlap.
+    """
+    lo = min(x.min() for x, _ in curves)
+    hi = max(x.max() for x, _ in curves)
+    grid = np.unique(np.concatenate([np.linspace(lo, hi, num), *[x for x, _ in curves]]))
+    ys = np.array([np.where((grid >= x.min()) & (grid <= x.max()), np.interp(grid, x, y), np.nan) for x, y in curves])
+    count = np.isfinite(ys).sum(axis=0)
+    enough = count >= min(2, len(curves))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(enough, np.nanmean(np.where(np.isfinite(ys), ys, np.nan), axis=0), np.nan)
+        std = np.array([np.std(c[np.isfinite(c)], ddof=1) if np.isfinite(c).sum() > 1 else np.nan for c in ys.T])
+        half = np.array([t_critical(int(n)) for n in count]) * std / np.sqrt(np.maximum(count, 1))
+    half = np.where(enough, half, np.nan)
     return grid, mean, half
 
 

@@ -108,5 +108,7 @@ def test_mean_ci_and_band():
     # t(0.975, 1) = 12.706; std = sqrt(2); half = 12.706 * sqrt(2) / sqrt(2)
     assert (mean, n) == (2.0, 2) and half == pytest.approx(12.7062, rel=1e-4)
     x, m, h = band([(np.array([0.0, 10.0]), np.array([0.0, 10.0])), (np.array([0.0, 5.0]), np.array([2.0, 7.0]))], 6)
-    assert x.max() == 5.0  # up to the shortest run
-    np.testing.assert_allclose(m, (x + (2 + x)) / 2)
+    covered = np.isfinite(m)
+    assert x[covered].max() == 5.0 and x.max() == 10.0  # values only where both seeds have data
+    np.testing.assert_allclose(m[covered], (x[covered] + (2 + x[covered])) / 2)
+    np.testing.assert_allclose(h[covered], 12.7062 * np.sqrt(2) / np.sqrt(2), rtol=1e-4)  # |diff| = 2 everywhere
