@@ -50,6 +50,8 @@ class EMOSConfig:
         exploration_scale: factor of the exploration weight alpha, in [0, 1] (thesis: 0.8, 4.2).
         update_strategy: "worst" updates the lowest selection score S, "best" the highest.
         num_updates: policies updated by MOPPO per generation, in [1, pop_size].
+        protect_updated: the members just updated by MOPPO are not replaced by the generation's
+            child (when enough other non-elite members remain), so the update is not thrown away.
         regret_reference: "ref_point" (the hypervolume reference point, thesis formula and code) or
             "ideal" (the ideal point of the current archive).
         uncertainty_mode: "objectives" (variance across objectives, thesis) or "episodes"
@@ -74,6 +76,7 @@ class EMOSConfig:
     exploration_scale: float = 0.8
     update_strategy: str = "worst"
     num_updates: int = 1
+    protect_updated: bool = True
     regret_reference: str = "ref_point"
     uncertainty_mode: str = "objectives"
     weight_strategy: str = "random"

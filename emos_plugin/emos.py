@@ -281,17 +281,22 @@ class EMOS(PGMORL):
         self.fitness_values = ev.fitness(self.evaluations, nov, omega)
         return self.fitness_values
 
-    def evolve(self) -> EvolutionStep:
+    def evolve(self, protected: Optional[List[int]] = None) -> EvolutionStep:
         """One evolutionary step on ``agents`` and ``fitness_values`` (Algorithm 3).
 
         Parents (= elites) are the ``num_parents`` fittest members and stay bit-identical. Each
         child is a two-point crossover of a parent pair (probability ``recombination_rate``) or a
         clone of one of them, mutated with the adaptive rate of its parents' mean fitness, and
         overwrites one of the weakest non-elite members in place (its optimizer state is reset).
+        Members in ``protected`` (the ones just updated, see ``protect_updated``) are not replaced
+        unless fewer than ``num_offspring`` other non-elite members remain.
         """
         cfg, rng = self.config, self.np_random
         parents = ev.select_parents(self.fitness_values, cfg.num_parents)
-        replaced = ev.select_weakest(self.fitness_values, parents, cfg.num_offspring)
+        exclude = np.union1d(parents, np.asarray(protected if protected is not None else [], dtype=int))
+        if self.pop_size - len(exclude) < cfg.num_offspring:
+            exclude = parents
+        replaced = ev.select_weakest(self.fitness_values, exclude, cfg.num_offspring)
         step = EvolutionStep(parents, replaced, [], [], [], [])
         for slot in replaced:
             pair = parents[:2] if cfg.num_parents == 2 else rng.choice(parents, size=2, replace=False)
@@ -462,7 +467,7 @@ class EMOS(PGMORL):
         self.evaluate_members()
         self.compute_fitness(T)
         t0 = time.perf_counter()
-        step = self.evolve()
+        step = self.evolve(selected.tolist() if cfg.protect_updated else None)
         self.timings["evolve"] += time.perf_counter() - t0
         self.evaluate_members(step.replaced.tolist())
         extra = {

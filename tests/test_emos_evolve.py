@@ -69,3 +69,16 @@ def test_child_acts_differently_from_replaced_member(population):
     old = agent.agents[3].networks.actor_mean(obs).detach().clone()
     agent.evolve()
     assert not torch.allclose(agent.agents[3].networks.actor_mean(obs), old)
+
+
+def test_just_updated_member_is_not_replaced(population):
+    agent = population  # fitness [1, 5, 3, 0]: parents 1, 2; weakest 3
+    before = _vec(agent.agents[3])
+    step = agent.evolve(protected=[3])
+    assert step.replaced.tolist() == [0]
+    assert torch.equal(_vec(agent.agents[3]), before)
+
+
+def test_protection_gives_way_when_no_other_member_is_left(population):
+    step = population.evolve(protected=[0, 3])
+    assert step.replaced.tolist() == [3]

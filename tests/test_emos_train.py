@@ -66,6 +66,7 @@ def test_generation_records_selection_and_evolution(tiny_kwargs):
     assert len(gens) == 3
     for h in gens:
         assert 0 <= h["selected"] < 4 and h["replaced"] not in h["parents"]
+        assert h["replaced"] not in h["selected_all"]  # protect_updated: the update is not thrown away
         assert 0 < h["mutation_rate"] <= 0.05 and h["crossover"] in (0, 1)
         assert 0 < h["alpha"] <= 0.8 and h["beta"] == pytest.approx(1 - h["alpha"])
 
@@ -93,7 +94,7 @@ def test_selected_policy_is_the_only_one_trained(tiny_kwargs):
     info = agent.run_generation(ref)
     after = [parameters_to_vector(a.networks.parameters()).detach() for a in agent.agents]
     changed = {i for i in range(4) if not torch.equal(before[i], after[i])}
-    assert changed == {info["selected"], info["replaced"]}
+    assert changed == {info["selected"], info["replaced"]} and len(changed) == 2
 
 
 def test_callback_stops_training(tiny_kwargs):
