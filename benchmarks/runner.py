@@ -10,11 +10,11 @@ import time
 import traceback
 from dataclasses import asdict, dataclass, field
 from functools import partial
-from importlib import metadata
 
 import mo_gymnasium as mo_gym
 import numpy as np
 
+from emos_plugin import persistence
 from benchmarks.config import AlgoSpec, EnvProtocol, config_hash
 from benchmarks.protocol import EnvPool, front_metrics, pareto_front, rollout
 
@@ -61,13 +61,7 @@ class RunTask:
 
 def package_versions() -> dict:
     """Installed versions of the packages that matter for the numbers."""
-    out = {"python": platform.python_version()}
-    for name in PACKAGES:
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = None
-    return out
+    return persistence.package_versions(PACKAGES)
 
 
 def _rss_mb() -> float:

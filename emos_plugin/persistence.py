@@ -197,9 +197,10 @@ def init_args(agent: "EMOS") -> dict:
     }
 
 
-def _versions() -> dict:
+def package_versions(names: tuple[str, ...] = _VERSIONED) -> dict:
+    """Python's and the installed packages' versions (None for a package that is not installed)."""
     out = {"python": platform.python_version()}
-    for name in _VERSIONED:
+    for name in names:
         try:
             out[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
@@ -220,7 +221,7 @@ def state_dict(agent: "EMOS") -> dict:
     """Everything needed to rebuild ``agent`` and resume its training, as plain values and tensors."""
     action_space = agent.action_space
     return {
-        "format": CHECKPOINT_FORMAT, "format_version": FORMAT_VERSION, "versions": _versions(),
+        "format": CHECKPOINT_FORMAT, "format_version": FORMAT_VERSION, "versions": package_versions(),
         "init_args": init_args(agent), "emos_config": agent.config.to_dict(),
         "spaces": {"obs_shape": list(agent.observation_shape), "action_shape": list(action_space.shape),
                    "action_low": _plain(np.asarray(action_space.low)), "action_high": _plain(np.asarray(action_space.high)),
@@ -395,7 +396,7 @@ def read_checkpoint(path: PathLike) -> dict:
     if ckpt.get("format_version", 0) > FORMAT_VERSION:
         raise CheckpointError(f"{p} has checkpoint format {ckpt['format_version']}; this emos-plugin reads up to "
                               f"{FORMAT_VERSION} (upgrade emos-plugin)")
-    mine = _versions()
+    mine = package_versions()
     diff = {k: (v, mine.get(k)) for k, v in ckpt.get("versions", {}).items() if mine.get(k) != v}
     if diff:
         logger.info("checkpoint %s was written with other package versions (saved, installed): %s", p, diff)
