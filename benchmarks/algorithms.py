@@ -202,8 +202,12 @@ class _ConditionedAdapter(Adapter):
 
     protocols = ("conditioned",)
 
-    def _make_env(self) -> _HookedEnv:
-        return _HookedEnv(mo_gym.make(self.env.env_id), self.seed)
+    def _build(self, cls: type) -> None:
+        """The hooked training env and the agent, whose wandb run the benchmark owns (no close)."""
+        quiet = type(f"Quiet{cls.__name__}", (cls,), {"close_wandb": lambda self: None})
+        self.train_env = _HookedEnv(mo_gym.make(self.env.env_id), self.seed)
+        self.agent = quiet(self.train_env, gamma=self.env.gamma, log=False, seed=self.seed, device="cpu",
+                           **self.spec.params)
 
     def global_step(self) -> int:
         """The agent's global step."""
@@ -235,12 +239,7 @@ class CAPQLAdapter(_ConditionedAdapter):
         super().__init__(spec, env, seed)
         from morl_baselines.multi_policy.capql.capql import CAPQL
 
-        class QuietCAPQL(CAPQL):
-            def close_wandb(self) -> None:  # the benchmark owns the wandb run
-                """No-op."""
-
-        self.train_env = self._make_env()
-        self.agent = QuietCAPQL(self.train_env, gamma=env.gamma, log=False, seed=seed, device="cpu", **spec.params)
+        self._build(CAPQL)
 
     def train(self, total: int, hook: Hook) -> None:
         """CAPQL.train until the hook stops it."""
@@ -260,12 +259,7 @@ class GPILSAdapter(_ConditionedAdapter):
         super().__init__(spec, env, seed)
         from morl_baselines.multi_policy.gpi_pd.gpi_pd_continuous_action import GPILSContinuousAction
 
-        class QuietGPILS(GPILSContinuousAction):
-            def close_wandb(self) -> None:  # the benchmark owns the wandb run
-                """No-op."""
-
-        self.train_env = self._make_env()
-        self.agent = QuietGPILS(self.train_env, gamma=env.gamma, log=False, seed=seed, device="cpu", **spec.params)
+        self._build(GPILSContinuousAction)
 
     def train(self, total: int, hook: Hook) -> None:
         """GPILSContinuousAction.train (gpi-ls weight selection, no checkpoints) until the hook stops it."""
