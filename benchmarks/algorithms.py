@@ -53,6 +53,10 @@ class Adapter:
         """Per protocol: (batch policy, number of policies) to evaluate, or already-evaluated points."""
         raise NotImplementedError
 
+    def summary(self) -> dict:
+        """Algorithm-specific facts about the finished run, stored in its record (plain values)."""
+        return {}
+
 
 class _HookedEnv(gym.Wrapper):
     """Calls the budget hook after every step of the training env; seeds the first reset."""
@@ -108,12 +112,20 @@ class EMOSAdapter(Adapter):
                          callback=lambda emos: bool(hook(int(emos.global_step))))
 
     def candidates(self) -> dict:
-        """Archive policies (with the statistics they were archived with) and the current population."""
+        """Archive policies (with the statistics they were archived with) and the current population (with its own)."""
         a = self.agent
         nets = [p.network for p in a.archive.individuals] + [m.networks for m in a.agents]
-        current = a.obs_stats()
-        stats = [p.obs_stats for p in a.archive.individuals] + [current] * len(a.agents)
+        stats = [p.obs_stats for p in a.archive.individuals] + [a.member_obs_stats(i) for i in range(len(a.agents))]
         return {"frozen-obs": (network_policies(nets, stats), len(nets))}
+
+    def summary(self) -> dict:
+        """EMOS's own counts: evaluation steps, generations, children dominated by a parent, final population."""
+        a = self.agent
+        ev = np.asarray(a.evaluations, dtype=np.float64)
+        return {"eval_steps": int(a.eval_steps), "generations": int(a.generation), "preset": a.preset,
+                "children": len(a.children), "children_dominated_share": a.children_dominated_share(),
+                "population": ev.tolist(), "population_range": np.ptp(ev, axis=0).tolist(),
+                "archive_size": len(a.archive.evaluations), "timings": dict(a.timings)}
 
 
 def _pgmorl_class():
@@ -277,7 +289,7 @@ class GPILSAdapter(_ConditionedAdapter):
         eval_env.close()
 
 
-ADAPTERS: dict[str, type[Adapter]] = {"emos": EMOSAdapter, "pgmorl": PGMORLAdapter,
+ADAPTERS: dict[str, type[Adapter]] = {"emos": EMOSAdapter, "moppo-indep": EMOSAdapter, "pgmorl": PGMORLAdapter,
                                       "capql": CAPQLAdapter, "gpi-ls": GPILSAdapter}
 
 

@@ -11,8 +11,8 @@ from pathlib import Path
 from typing import Any
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
-ALGORITHMS = ("emos", "pgmorl", "capql", "gpi-ls")
-LABELS = {"emos": "EMOS", "pgmorl": "PGMORL", "capql": "CAPQL", "gpi-ls": "GPI-LS"}
+ALGORITHMS = ("emos", "moppo-indep", "pgmorl", "capql", "gpi-ls")
+LABELS = {"emos": "EMOS", "moppo-indep": "MOPPO-indep", "pgmorl": "PGMORL", "capql": "CAPQL", "gpi-ls": "GPI-LS"}
 SECTION_KEYS = ("train", "bench")
 
 

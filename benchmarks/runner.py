@@ -203,7 +203,7 @@ def run_one(task: RunTask) -> dict:
         train_s = evaluator.train_seconds()
         step = adapter.global_step()
         final = evaluator.evaluate(step, final=True)
-        record.update(status="finished", global_step=step, train_seconds=train_s,
+        record.update(status="finished", global_step=step, train_seconds=train_s, algo_summary=adapter.summary(),
                       steps_per_second=step / train_s if train_s > 0 else float("nan"),
                       final={r["protocol"]: {k: r[k] for k in ("hypervolume", "eum", "sparsity", "cardinality",
                                                                 "front")} for r in final})

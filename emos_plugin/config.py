@@ -9,7 +9,10 @@ UPDATE_STRATEGIES = ("worst", "best")
 REGRET_REFERENCES = ("ref_point", "ideal")
 UNCERTAINTY_MODES = ("objectives", "episodes")
 NOVELTY_NEIGHBOURS = ("population", "archive", "both")
-WEIGHT_STRATEGIES = ("random", "keep")
+WEIGHT_STRATEGIES = ("random", "keep", "gap")
+SELECTION_SCALES = ("raw", "range")
+CROSSOVER_MODES = ("any", "related")
+CHILD_WEIGHTS = ("slot", "gap")
 
 
 def _check_rate(name: str, value: float, *, low_open: bool = False) -> None:
@@ -32,7 +35,9 @@ def _check_int(name: str, value: int, low: int, high: int | None = None) -> None
 
 @dataclass(frozen=True)
 class EMOSConfig:
-    """EMOS hyperparameters; defaults are the thesis's final configuration (Table 6.1).
+    """EMOS hyperparameters. The thesis's values (Table 6.1) where the thesis sets them; the
+    components the thesis does not have are on by default (see ``PRESETS["thesis"]`` for the
+    thesis's behaviour, and the README's defaults table for the ablation behind each default).
 
     Attributes:
         pop_size: number of MOPPO policies in the population (>= num_parents + num_offspring).
@@ -53,11 +58,31 @@ class EMOSConfig:
         protect_updated: the members just updated by MOPPO are not replaced by the generation's
             child (when enough other non-elite members remain), so the update is not thrown away.
         regret_reference: "ref_point" (the hypervolume reference point, thesis formula and code) or
-            "ideal" (the ideal point of the current archive).
+            "ideal" (the ideal point of the current archive and population; default).
+        selection_scale: "range" puts every objective on [0, 1] by its range over the archive and
+            the population before regret and uncertainty are taken (default); "raw" uses the raw
+            returns (thesis).
         uncertainty_mode: "objectives" (variance across objectives, thesis) or "episodes"
             (variance across evaluation episodes, averaged over objectives).
         weight_strategy: weight of each MOPPO update: "random" draws a candidate of
-            ``generate_weights(delta_weight / 2)`` (thesis code), "keep" keeps the member's own weight.
+            ``generate_weights(delta_weight / 2)`` (thesis code), "keep" keeps the member's own weight
+            (default), "gap" points it at the largest gap of the current front
+            (:func:`emos_plugin.weights.gap_weight`).
+        member_normalizers: each member owns its observation and reward normalizer moments, swapped
+            into MOPPO's training env for its updates and used (frozen) to evaluate it (default); False
+            shares one set over the population (PGMORL and the thesis).
+        fresh_starts: every MOPPO iteration resets its envs from a new seed derived from (seed,
+            iteration count) (default); False resets from the run's seed every iteration (MOPPO's own).
+        crossover_mode: "any" crosses the two parents whatever their origin (thesis); "related"
+            crosses them only when they descend from the same warm-up member and clones otherwise
+            (default): two-point crossover of unrelated networks mixes unrelated hidden units.
+        child_weight: "slot" keeps the weight of the member the child replaces (thesis code);
+            "gap" gives the child the weight of the front's largest gap and clones the parent nearest
+            to that gap (default).
+        child_finetune_iterations: MOPPO iterations (each num_envs x steps_per_iteration env steps,
+            counted in the budget) of each child on its weight before it is evaluated, >= 0.
+        evolution: run the evolutionary step (default); False trains and evaluates only (the
+            independent-MOPPO control, ``PRESETS["independent"]``).
         num_eval_episodes: evaluation episodes per policy and evaluation (>= 1).
         deterministic_eval: evaluate with the mean action (True) or a sampled action (False).
     """
@@ -77,9 +102,16 @@ class EMOSConfig:
     update_strategy: str = "worst"
     num_updates: int = 1
     protect_updated: bool = True
-    regret_reference: str = "ref_point"
+    regret_reference: str = "ideal"
+    selection_scale: str = "range"
     uncertainty_mode: str = "objectives"
-    weight_strategy: str = "random"
+    weight_strategy: str = "keep"
+    member_normalizers: bool = True
+    fresh_starts: bool = True
+    crossover_mode: str = "related"
+    child_weight: str = "gap"
+    child_finetune_iterations: int = 1
+    evolution: bool = True
     num_eval_episodes: int = 5
     deterministic_eval: bool = True
 
@@ -100,9 +132,42 @@ class EMOSConfig:
         _check_choice("uncertainty_mode", self.uncertainty_mode, UNCERTAINTY_MODES)
         _check_choice("novelty_neighbours", self.novelty_neighbours, NOVELTY_NEIGHBOURS)
         _check_choice("weight_strategy", self.weight_strategy, WEIGHT_STRATEGIES)
+        _check_choice("selection_scale", self.selection_scale, SELECTION_SCALES)
+        _check_choice("crossover_mode", self.crossover_mode, CROSSOVER_MODES)
+        _check_choice("child_weight", self.child_weight, CHILD_WEIGHTS)
+        _check_int("child_finetune_iterations", self.child_finetune_iterations, 0)
+        for name in ("adaptive_mutation", "adaptive_novelty", "protect_updated", "member_normalizers",
+                     "fresh_starts", "evolution", "deterministic_eval"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be True or False; got {getattr(self, name)!r}")
         if self.uncertainty_mode == "episodes" and self.num_eval_episodes < 2:
             raise ValueError("num_eval_episodes must be >= 2 when uncertainty_mode='episodes'")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict of the configuration (for wandb and checkpoints)."""
         return asdict(self)
+
+
+# Named configurations. "default" is EMOSConfig's defaults. "thesis" is the thesis's operators and
+# Table 6.1 (shared normalizers, MOPPO's fixed reset seed, raw regret from the reference point,
+# random update weights, crossover of any parents, children on their parent's weight), with the
+# thesis code's bugs fixed (offspring are inserted, evaluation uses the training statistics).
+# "independent" is the scientific control: the default's training (own normalizers, fresh starts,
+# own weights) of every member in turn, without selection or evolution.
+PRESETS: dict[str, dict[str, Any]] = {
+    "default": {},
+    "thesis": {"regret_reference": "ref_point", "selection_scale": "raw", "weight_strategy": "random",
+               "member_normalizers": False, "fresh_starts": False, "crossover_mode": "any",
+               "child_weight": "slot", "child_finetune_iterations": 0},
+    "independent": {"evolution": False, "weight_strategy": "keep", "child_finetune_iterations": 0,
+                    "num_updates": "pop_size"},
+}
+
+
+def preset_config(preset: str, pop_size: int, **overrides: Any) -> EMOSConfig:
+    """The :class:`EMOSConfig` of a named preset (``PRESETS``), with ``overrides`` applied on top."""
+    if preset not in PRESETS:
+        raise ValueError(f"preset must be one of {list(PRESETS)}; got {preset!r}")
+    values = {k: (pop_size if v == "pop_size" else v) for k, v in PRESETS[preset].items()}
+    values.update(overrides)
+    return EMOSConfig(pop_size=pop_size, **values)

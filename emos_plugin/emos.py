@@ -24,12 +24,21 @@ from tqdm.auto import tqdm
 
 from emos_plugin import evolution as ev
 from emos_plugin import selection as sel
-from emos_plugin.config import EMOSConfig
-from emos_plugin.evaluation import ObservationStats, act, evaluate_networks, training_obs_stats
-from emos_plugin.weights import candidate_weights, warmup_weights
+from emos_plugin.config import EMOSConfig, preset_config
+from emos_plugin.evaluation import act, evaluate_networks
+from emos_plugin.normalization import NormalizerState, ObservationStats
+from emos_plugin.weights import candidate_weights, gap_weight, least_covered_weight, warmup_weights
 
 logger = logging.getLogger(__name__)
 SUPPORTED_REWARD_DIMS = (2, 3)
+_SEED_SPACE = 2**30 - 2**20  # derived seeds (+ sub-env / episode offsets < 2**20) stay inside their half
+_TRAIN_SEEDS, _EVAL_SEEDS = 0, 2**30  # training resets draw from [0, 2**30), evaluations from [2**30, 2**31)
+
+
+def derived_seed(seed: int, space: int, counter: int) -> int:
+    """Seed for the ``counter``-th training iteration (space ``_TRAIN_SEEDS``) or evaluation (``_EVAL_SEEDS``)."""
+    tag = 0 if space == _TRAIN_SEEDS else 1
+    return int(space + np.random.SeedSequence([int(seed), tag, int(counter)]).generate_state(1)[0] % _SEED_SPACE)
 
 
 @dataclass
@@ -47,10 +56,16 @@ class ArchivedPolicy:
     global_step: int
     member: int
     gamma: float = 0.99
+    action_low: Optional[np.ndarray] = None
+    action_high: Optional[np.ndarray] = None
+    reward_scale: Optional[np.ndarray] = None  # (m,) normalized-to-raw reward factors of its training statistics
 
     def eval(self, obs: np.ndarray, w: Optional[np.ndarray] = None) -> np.ndarray:
-        """Action (float32 array) for one raw observation."""
-        return act(self.network, self.obs_stats.transform(np.asarray(obs))[None])[0]
+        """Action (float32 array) for one raw observation, clipped to the action bounds as in training."""
+        a = act(self.network, self.obs_stats.transform(np.asarray(obs))[None])[0]
+        if self.action_low is not None:
+            a = np.clip(a, self.action_low, self.action_high).astype(np.float32)
+        return a
 
 
 @dataclass
@@ -63,6 +78,8 @@ class EvolutionStep:
     points: list
     clone_of: list
     mutation_rates: list
+    parent_pairs: list
+    weights: list
 
 
 class EMOS(PGMORL):
@@ -121,6 +138,7 @@ class EMOS(PGMORL):
         wandb_dir: Optional[str] = None,
         wandb_tags: Optional[List[str]] = None,
         progress_bar: bool = True,
+        preset: str = "default",
         **emos_kwargs: Any,
     ):
         """Builds the population. Raises ``ValueError`` on bad input before anything is trained or logged.
@@ -130,13 +148,16 @@ class EMOS(PGMORL):
             wandb_dir: folder of the wandb run files (default: wandb's, ./wandb).
             wandb_tags: tags of the wandb run.
             progress_bar: show a tqdm bar over the environment steps.
+            preset: named configuration of :data:`emos_plugin.config.PRESETS` ("default", "thesis",
+                "independent"); ``emos_kwargs`` override its values.
             **emos_kwargs: fields of :class:`EMOSConfig` (pop_size is PGMORL's argument above).
         """
         known = {f.name for f in fields(EMOSConfig)} - {"pop_size"}
         unknown = set(emos_kwargs) - known
         if unknown:
             raise ValueError(f"unknown EMOS parameter(s) {sorted(unknown)}; allowed: {sorted(known)}")
-        self.config = EMOSConfig(pop_size=pop_size, **emos_kwargs)
+        self.config = preset_config(preset, pop_size, **emos_kwargs)
+        self.preset = preset
         for name, value in (("num_envs", num_envs), ("steps_per_iteration", steps_per_iteration),
                             ("warmup_iterations", warmup_iterations), ("evolutionary_iterations", evolutionary_iterations),
                             ("num_minibatches", num_minibatches), ("update_epochs", update_epochs)):
@@ -186,7 +207,15 @@ class EMOS(PGMORL):
             self._set_weight(agent, w)
         self.evaluations = np.zeros((pop_size, self.reward_dim))
         self.episode_returns = np.zeros((pop_size, self.config.num_eval_episodes, self.reward_dim))
+        self.eval_seeds = np.zeros(pop_size, dtype=np.int64)  # reset seed of episode 0 of each member's evaluation
         self.fitness_values = np.zeros(pop_size)
+        # Each member's normalizer moments (all equal to the fresh env's at the start); see member_normalizers.
+        self.normalizers = [NormalizerState.capture(self.env) for _ in range(pop_size)]
+        self.roots = np.arange(pop_size)  # the warm-up member each member descends from (crossover_mode="related")
+        self.train_iterations = 0  # MOPPO iterations run so far, all members (fresh starts, learning-rate annealing)
+        self.eval_steps = 0  # environment steps spent in evaluations (not part of global_step)
+        self.evaluations_done = 0
+        self.children: list[dict] = []  # per child: parents' and child's evaluations, dominated by a parent or not
         self.generation = 0
         self.history: list[dict] = []
         self.timings = {"train": 0.0, "eval": 0.0, "evolve": 0.0}  # wall-clock seconds per phase
@@ -238,32 +267,99 @@ class EMOS(PGMORL):
         return load_checkpoint(path, **overrides)
 
     # ----------------------------------------------------------------- evaluation
+    def member_normalizer(self, i: int) -> NormalizerState:
+        """Normalizer moments member ``i`` trains with: its own, or the population's shared ones."""
+        return self.normalizers[i] if self.config.member_normalizers else NormalizerState.capture(self.env)
+
+    def member_obs_stats(self, i: int) -> ObservationStats:
+        """Frozen observation statistics member ``i`` is evaluated with (its own training statistics)."""
+        return self.member_normalizer(i).obs_stats()
+
     def obs_stats(self) -> ObservationStats:
-        """Frozen copy of the population's training observation statistics (shared by all members)."""
-        return training_obs_stats(self.env)
+        """Frozen copy of the observation statistics currently in the training env (the shared ones without
+        ``member_normalizers``; with it, those of the member trained last)."""
+        return NormalizerState.capture(self.env).obs_stats()
+
+    def _next_eval_seed(self) -> int:
+        self.evaluations_done += 1
+        if self.seed is None:
+            return int(_EVAL_SEEDS + self.np_random.integers(_SEED_SPACE))
+        return derived_seed(self.seed, _EVAL_SEEDS, self.evaluations_done)
 
     def evaluate_members(self, members: Optional[List[int]] = None) -> np.ndarray:
-        """Evaluate members (all by default) with frozen training statistics; updates ``evaluations``."""
+        """Evaluate members (all by default), each with its own frozen training statistics; updates ``evaluations``.
+
+        All members of one call share the evaluation seed (the same start states); evaluation steps are
+        counted in ``eval_steps``. Every evaluated member is offered to the Pareto ``archive``.
+        """
         members = list(range(len(self.agents))) if members is None else list(members)
         t0 = time.perf_counter()
-        stats = self.obs_stats()
-        seed = (self.seed or 0) + 10_000 * (self.generation + 1)
-        returns = evaluate_networks([self.agents[i].networks for i in members], self.env_id, stats,
-                                    self.config.num_eval_episodes, self.gamma, seed, self.config.deterministic_eval)
+        norms = [self.member_normalizer(i) for i in members]
+        stats = [n.obs_stats() for n in norms]
+        seed = self._next_eval_seed()
+        returns, lengths = evaluate_networks([self.agents[i].networks for i in members], self.env_id, stats,
+                                             self.config.num_eval_episodes, self.gamma, seed,
+                                             self.config.deterministic_eval, return_lengths=True)
+        self.eval_steps += int(lengths.sum())
+        space = self.action_space
         for row, i in enumerate(members):
             self.episode_returns[i] = returns[row]
             self.evaluations[i] = returns[row].mean(axis=0)
+            self.eval_seeds[i] = seed
             agent = self.agents[i]
-            self.archive.add(ArchivedPolicy(agent.networks, stats, agent.np_weights.copy(), self.global_step, i, self.gamma),
-                             self.evaluations[i].copy())
+            policy = ArchivedPolicy(agent.networks, stats[row], agent.np_weights.copy(), self.global_step, i, self.gamma,
+                                    np.asarray(space.low), np.asarray(space.high), norms[row].reward_scale())
+            self.archive.add(policy, self.evaluations[i].copy())
         self.timings["eval"] += time.perf_counter() - t0
         return self.evaluations[members]
 
     # ----------------------------------------------------------------- selection & evolution
+    def _ranges(self) -> Optional[tuple]:
+        """Objective ranges of selection and gaps: over the archive and the population ("range"), else None."""
+        if self.config.selection_scale != "range":
+            return None
+        return sel.objective_ranges(np.vstack([self.evaluations, *self.archive.evaluations]))
+
     def _regret_reference(self, ref_point: np.ndarray) -> np.ndarray:
         if self.config.regret_reference == "ideal":
             return sel.ideal_point(np.vstack([self.evaluations, *self.archive.evaluations]))
         return ref_point
+
+    def selection(self, ref_point: np.ndarray) -> dict:
+        """Selection scores S (4.2) of the members on their current evaluations and the members chosen to update."""
+        cfg, T = self.config, self.total_timesteps
+        ranges = self._ranges()
+        reference = self._regret_reference(ref_point)
+        e, r = (self.evaluations, reference) if ranges is None else (sel.rescale(self.evaluations, ranges),
+                                                                      sel.rescale(reference, ranges))
+        if cfg.uncertainty_mode == "episodes":
+            unc = sel.episode_uncertainty(self.episode_returns if ranges is None else sel.rescale(self.episode_returns, ranges))
+        else:
+            unc = sel.uncertainty(e)
+        scores = sel.selection_scores(e, r, self.global_step, T, cfg.exploration_scale, unc)
+        return {"scores": scores, "selected": sel.select_policies(scores, cfg.update_strategy, cfg.num_updates),
+                "regret": sel.regret(e, r), "uncertainty": unc,
+                "alpha": sel.exploration_weight(self.global_step, T, cfg.exploration_scale)}
+
+    def gap_target(self) -> Optional[tuple]:
+        """(weight, gap end points) of the front's largest gap on the selection scale; None without a gap.
+
+        Two objectives: the weight normal to the largest gap between neighbouring archive points
+        (:func:`emos_plugin.weights.gap_weight`). More: the candidate weight farthest from every
+        member's weight (:func:`emos_plugin.weights.least_covered_weight`), end points None.
+        """
+        front = np.asarray(self.archive.evaluations, dtype=np.float64)
+        if self.reward_dim != 2:
+            members = np.stack([a.np_weights for a in self.agents])
+            return least_covered_weight(candidate_weights(self.delta_weight, self.reward_dim), members), None
+        if len(front) < 2:
+            return None
+        ranges = self._ranges() or sel.objective_ranges(np.vstack([self.evaluations, front]))
+        found = gap_weight(sel.rescale(front, ranges))
+        if found is None:
+            return None
+        w, (i, j) = found
+        return w, (front[i], front[j])
 
     def compute_fitness(self, total_timesteps: int) -> np.ndarray:
         """Novelty, novelty weight and fitness of every member (4.3); updates ``fitness_values``."""
@@ -281,15 +377,29 @@ class EMOS(PGMORL):
         self.fitness_values = ev.fitness(self.evaluations, nov, omega)
         return self.fitness_values
 
+    def _parent_pair(self, parents: np.ndarray, target: Optional[tuple]) -> np.ndarray:
+        """The two parents of a child, the one its parameters (and statistics) mainly come from first."""
+        rng = self.np_random
+        pair = parents[:2] if self.config.num_parents == 2 else rng.choice(parents, size=2, replace=False)
+        if target is not None and target[1] is not None:
+            mid = (np.asarray(target[1][0]) + np.asarray(target[1][1])) / 2.0
+            ranges = self._ranges() or sel.objective_ranges(np.vstack([self.evaluations, *target[1]]))
+            d = np.linalg.norm(sel.rescale(self.evaluations[pair], ranges) - sel.rescale(mid, ranges), axis=1)
+            pair = pair[np.argsort(d, kind="stable")]
+        return np.asarray(pair)
+
     def evolve(self, protected: Optional[List[int]] = None) -> EvolutionStep:
         """One evolutionary step on ``agents`` and ``fitness_values`` (Algorithm 3).
 
         Parents (= elites) are the ``num_parents`` fittest members and stay bit-identical. Each
-        child is a two-point crossover of a parent pair (probability ``recombination_rate``) or a
-        clone of one of them, mutated with the adaptive rate of its parents' mean fitness, and
-        overwrites one of the weakest non-elite members in place (its optimizer state is reset).
-        Members in ``protected`` (the ones just updated, see ``protect_updated``) are not replaced
-        unless fewer than ``num_offspring`` other non-elite members remain.
+        child is a two-point crossover of a parent pair (probability ``recombination_rate``; with
+        ``crossover_mode="related"`` only for parents of one origin) or a clone of one of them,
+        mutated with the adaptive rate of its parents' mean fitness, and overwrites one of the
+        weakest non-elite members in place (optimizer state reset; normalizer moments and origin of
+        the parent it mainly comes from). With ``child_weight="gap"`` the child takes the weight of
+        the front's largest gap and comes mainly from the parent nearest to it; with "slot" it keeps
+        the replaced member's weight. Members in ``protected`` (the ones just updated, see
+        ``protect_updated``) are not replaced unless fewer than ``num_offspring`` others remain.
         """
         cfg, rng = self.config, self.np_random
         parents = ev.select_parents(self.fitness_values, cfg.num_parents)
@@ -297,24 +407,38 @@ class EMOS(PGMORL):
         if self.pop_size - len(exclude) < cfg.num_offspring:
             exclude = parents
         replaced = ev.select_weakest(self.fitness_values, exclude, cfg.num_offspring)
-        step = EvolutionStep(parents, replaced, [], [], [], [])
+        target = self.gap_target() if cfg.child_weight == "gap" else None
+        step = EvolutionStep(parents, replaced, [], [], [], [], [], [])
         for slot in replaced:
-            pair = parents[:2] if cfg.num_parents == 2 else rng.choice(parents, size=2, replace=False)
+            pair = self._parent_pair(parents, target)
             a, b = (parameters_to_vector(self.agents[i].networks.parameters()) for i in pair)
-            child, info = ev.recombine(a, b, cfg.recombination_rate, rng)
+            rate_x = cfg.recombination_rate
+            if cfg.crossover_mode == "related" and not ev.related(self.roots, int(pair[0]), int(pair[1])):
+                rate_x = 0.0
+            if target is not None and rate_x == 0.0:
+                child, info = a.detach().clone(), {"crossover": False, "points": None, "clone_of": 0}
+            else:
+                child, info = ev.recombine(a, b, rate_x, rng)
             # Fitness of the child before it is evaluated: its parents' mean (the thesis's code uses
             # the fitness of the slot; the child is not yet evaluated there either).
             rate = ev.mutation_rate(float(np.mean(self.fitness_values[pair])), cfg.base_mutation_rate) \
                 if cfg.adaptive_mutation else cfg.base_mutation_rate
             child = ev.mutate(child, rate, rng)
-            target = self.agents[slot]
+            source = int(pair[0] if info["clone_of"] is None else pair[info["clone_of"]])
+            target_agent = self.agents[slot]
             with th.no_grad():
-                vector_to_parameters(child, target.networks.parameters())
-            target.optimizer = th.optim.Adam(target.networks.parameters(), lr=self.learning_rate, eps=1e-5)
+                vector_to_parameters(child, target_agent.networks.parameters())
+            target_agent.optimizer = th.optim.Adam(target_agent.networks.parameters(), lr=self.learning_rate, eps=1e-5)
+            self.normalizers[slot] = self.normalizers[source].copy()
+            self.roots[slot] = self.roots[source]
+            if target is not None:
+                self._set_weight(target_agent, target[0])
             step.crossover.append(info["crossover"])
             step.points.append(info["points"])
             step.clone_of.append(None if info["clone_of"] is None else int(pair[info["clone_of"]]))
             step.mutation_rates.append(float(rate))
+            step.parent_pairs.append([int(p) for p in pair])
+            step.weights.append(target_agent.np_weights.tolist())
         return step
 
     # ----------------------------------------------------------------- training
@@ -322,20 +446,33 @@ class EMOS(PGMORL):
         """Environment steps of the warm-up: warmup_iterations * pop_size * num_envs * steps_per_iteration."""
         return self.warmup_iterations * self.pop_size * self.num_envs * self.steps_per_iteration
 
-    def _train_agent(self, i: int, iteration: int, max_iterations: int) -> None:
-        agent = self.agents[i]
+    def _train_agent(self, i: int) -> None:
+        """One MOPPO iteration of member ``i`` with its own normalizer moments (swapped in and out of the env).
+
+        With ``fresh_starts`` the envs reset from a seed derived from (seed, iteration count); the
+        learning rate anneals (``anneal_lr``) over the run's iterations, total_timesteps // batch.
+        """
+        agent, cfg = self.agents[i], self.config
         agent.global_step = self.global_step
+        if cfg.member_normalizers:
+            self.normalizers[i].apply(self.env)
+        if cfg.fresh_starts:
+            agent.seed = None if self.seed is None else derived_seed(self.seed, _TRAIN_SEEDS, self.train_iterations)
+        self.train_iterations += 1
+        max_iterations = max(1, self.total_timesteps // (self.steps_per_iteration * self.num_envs))
         t0 = time.perf_counter()
         with contextlib.redirect_stdout(io.StringIO()):  # MOPPO.train prints its SPS
-            agent.train(self.start_time, iteration, max_iterations)
+            agent.train(self.start_time, self.train_iterations, max_iterations)
         self.timings["train"] += time.perf_counter() - t0
+        if cfg.member_normalizers:
+            self.normalizers[i] = NormalizerState.capture(self.env)
         self.global_step += self.steps_per_iteration * self.num_envs
         if self._bar is not None:
             self._bar.update(self.steps_per_iteration * self.num_envs)
 
     def _log_metrics(self, ref_point: np.ndarray, known_pareto_front, extra: dict) -> None:
         front = list(self.archive.evaluations)
-        record = {"global_step": self.global_step, "generation": self.generation,
+        record = {"global_step": self.global_step, "eval_steps": self.eval_steps, "generation": self.generation,
                   "front": np.array(front).tolist(), "evaluations": self.evaluations.tolist(), **extra}
         self.history.append(record)
         if not self.log:
@@ -344,7 +481,7 @@ class EMOS(PGMORL):
 
         log_all_multi_policy_metrics(front, ref_point, self.reward_dim, self.global_step,
                                      self.num_eval_weights_for_eval, known_pareto_front)
-        wandb.log({"eval/sparsity": sparsity(front), "global_step": self.global_step,
+        wandb.log({"eval/sparsity": sparsity(front), "eval/steps": self.eval_steps, "global_step": self.global_step,
                    **{f"emos/{k}": v for k, v in extra.items() if np.isscalar(v)}})
 
     def check_train_args(self, total_timesteps: int, ref_point: np.ndarray) -> np.ndarray:
@@ -408,7 +545,6 @@ class EMOS(PGMORL):
                                              "known_front": known_pareto_front,
                                              "num_eval_weights_for_eval": num_eval_weights_for_eval})
         batch = self.steps_per_iteration * self.num_envs
-        max_iterations = max(1, total_timesteps // batch)
         self.start_time = time.time()
         self._bar = tqdm(total=total_timesteps, initial=self.global_step, unit="step", desc="EMOS",
                          disable=not self.progress_bar)
@@ -419,7 +555,7 @@ class EMOS(PGMORL):
             stop = False
             for it in range(self.warmup_done, self.warmup_iterations):
                 for i in range(self.pop_size):
-                    self._train_agent(i, it, max_iterations)
+                    self._train_agent(i)
                 self.warmup_done = it + 1
                 checkpointer.step(self, self.warmup_done)
                 if callback is not None and callback(self):
@@ -443,47 +579,82 @@ class EMOS(PGMORL):
             self.close_wandb()
 
     def run_generation(self, ref_point: np.ndarray, known_pareto_front=None) -> dict:
-        """One generation: select (4.2), update by MOPPO, evaluate, fitness and evolve (4.3), evaluate children."""
+        """One generation: select (4.2), update by MOPPO, evaluate, fitness and evolve (4.3), evaluate children.
+
+        Without ``evolution`` (the independent control) the generation ends after the evaluation.
+        Budget: at most ``total_timesteps``; the iterations of a generation and the children's
+        fine-tuning are cut to what is left.
+        """
         cfg, T = self.config, self.total_timesteps
         batch = self.steps_per_iteration * self.num_envs
         self.generation += 1
-        unc = sel.episode_uncertainty(self.episode_returns) if cfg.uncertainty_mode == "episodes" else None
-        reference = self._regret_reference(ref_point)
-        scores = sel.selection_scores(self.evaluations, reference, self.global_step, T, cfg.exploration_scale, unc)
-        selected = sel.select_policies(scores, cfg.update_strategy, cfg.num_updates)
-        regrets = sel.regret(self.evaluations, reference)
-        uncert = sel.uncertainty(self.evaluations) if unc is None else unc
-        alpha = sel.exploration_weight(self.global_step, T, cfg.exploration_scale)
+        choice = self.selection(ref_point)
+        selected = choice["selected"]
         if cfg.weight_strategy == "random":
             pool = candidate_weights(self.delta_weight, self.reward_dim)
             for i in selected:
                 self._set_weight(self.agents[i], pool[self.np_random.integers(len(pool))])
+        elif cfg.weight_strategy == "gap":
+            target = self.gap_target()
+            if target is not None:
+                for i in selected:
+                    self._set_weight(self.agents[i], target[0])
         remaining = (T - self.global_step) // (batch * len(selected))
         iterations = int(min(self.evolutionary_iterations, remaining))
-        base_iter = self.warmup_iterations + (self.generation - 1) * self.evolutionary_iterations
-        for it in range(iterations):
+        for _ in range(iterations):
             for i in selected:
-                self._train_agent(int(i), base_iter + it, T // batch)
-        self.evaluate_members()
+                self._train_agent(int(i))
+        self.evaluate_members(None if not cfg.member_normalizers else selected.tolist())
         self.compute_fitness(T)
+        first = int(selected[0])
+        extra = {
+            "selected": first, "selected_all": selected.tolist(), "scores": choice["scores"].tolist(),
+            "selected_weight": self.agents[first].np_weights.tolist(),
+            "regret": float(choice["regret"][first]), "uncertainty": float(choice["uncertainty"][first]),
+            "alpha": choice["alpha"], "beta": 1.0 - choice["alpha"], "omega": self.omega,
+            "novelty": float(self.novelty_values[first]), "fitness_max": float(self.fitness_values.max()),
+            "fitness_min": float(self.fitness_values.min()), "generation": self.generation,
+        }
+        if cfg.evolution:
+            extra.update(self._evolution_phase(selected, batch))
+        extra.update({f"seconds_{k}": v for k, v in self.timings.items()})
+        self._log_metrics(ref_point, known_pareto_front, extra)
+        logger.info("generation %d step %d: updated %s, replaced %s", self.generation, self.global_step,
+                    selected.tolist(), extra.get("replaced"))
+        return extra
+
+    def _evolution_phase(self, selected: np.ndarray, batch: int) -> dict:
+        """Evolve, fine-tune the children (``child_finetune_iterations``), evaluate them, record each against its parents."""
+        cfg = self.config
+        parent_evals = self.evaluations.copy()
         t0 = time.perf_counter()
         step = self.evolve(selected.tolist() if cfg.protect_updated else None)
         self.timings["evolve"] += time.perf_counter() - t0
-        self.evaluate_members(step.replaced.tolist())
-        extra = {
-            "selected": int(selected[0]), "selected_all": selected.tolist(),
-            "selected_weight": self.agents[int(selected[0])].np_weights.tolist(),
-            "regret": float(regrets[selected[0]]), "uncertainty": float(uncert[selected[0]]),
-            "alpha": alpha, "beta": 1.0 - alpha, "omega": self.omega,
-            "novelty": float(self.novelty_values[selected[0]]), "fitness_max": float(self.fitness_values.max()),
-            "fitness_min": float(self.fitness_values.min()), "mutation_rate": step.mutation_rates[0],
-            "crossover": int(step.crossover[0]), "replaced": int(step.replaced[0]),
-            "parents": step.parents.tolist(), "generation": self.generation,
-            **{f"seconds_{k}": v for k, v in self.timings.items()},
-        }
-        self._log_metrics(ref_point, known_pareto_front, extra)
-        logger.info("generation %d step %d: updated %s, replaced %s (%s)", self.generation, self.global_step,
-                    selected.tolist(), step.replaced.tolist(), "crossover" if step.crossover[0] else "clone")
-        return extra
+        children = step.replaced.tolist()
+        finetune = int(min(cfg.child_finetune_iterations, (self.total_timesteps - self.global_step) // batch // len(children)))
+        for _ in range(finetune):
+            for i in children:
+                self._train_agent(int(i))
+        self.evaluate_members(children)
+        dominated = []
+        for k, slot in enumerate(children):
+            pair = step.parent_pairs[k]
+            dom = ev.dominated_by(self.evaluations[slot], parent_evals[pair])
+            dominated.append(dom)
+            self.children.append({"generation": self.generation, "slot": int(slot), "parents": pair,
+                                  "parent_evaluations": parent_evals[pair].tolist(),
+                                  "evaluation": self.evaluations[slot].tolist(), "dominated": bool(dom),
+                                  "crossover": bool(step.crossover[k]), "finetune_iterations": finetune,
+                                  "weight": step.weights[k]})
+        return {"mutation_rate": step.mutation_rates[0], "crossover": int(step.crossover[0]),
+                "replaced": int(step.replaced[0]), "parents": step.parents.tolist(),
+                "child_dominated": int(dominated[0]), "child_weight": step.weights[0],
+                "children_dominated_share": self.children_dominated_share()}
+
+    def children_dominated_share(self) -> float:
+        """Share of all children so far whose evaluation was dominated by one of their parents' (nan before any)."""
+        if not self.children:
+            return float("nan")
+        return float(np.mean([c["dominated"] for c in self.children]))
 
     _bar = None

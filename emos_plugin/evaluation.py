@@ -7,58 +7,19 @@ episodes of one call run side by side with one batched forward pass per policy a
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Sequence
 
 import gymnasium as gym
 import mo_gymnasium as mo_gym
 import numpy as np
 import torch
-from gymnasium.wrappers.utils import RunningMeanStd
 
-OBS_CLIP = 10.0  # morl-baselines' MOPPO make_env clips normalized observations to [-10, 10]
-
-
-@dataclass(frozen=True)
-class ObservationStats:
-    """Frozen observation normalization: clip((obs - mean) / sqrt(var + epsilon), -clip, clip)."""
-
-    mean: np.ndarray
-    var: np.ndarray
-    epsilon: float = 1e-8
-    clip: float = OBS_CLIP
-
-    def transform(self, obs: np.ndarray) -> np.ndarray:
-        """Normalize a batch (or a single) observation exactly as MOPPO's training wrappers do."""
-        normed = np.float32((obs - self.mean) / np.sqrt(self.var + self.epsilon))
-        return np.clip(normed, -self.clip, self.clip)
-
-    def to_dict(self) -> dict:
-        """Plain-array form (for checkpoints)."""
-        return {"mean": np.asarray(self.mean), "var": np.asarray(self.var), "epsilon": self.epsilon, "clip": self.clip}
-
-
-def _find_normalizer(env: gym.Env) -> gym.wrappers.NormalizeObservation:
-    while isinstance(env, gym.Wrapper):
-        if isinstance(env, gym.wrappers.NormalizeObservation):
-            return env
-        env = env.env
-    raise ValueError("environment has no gymnasium NormalizeObservation wrapper")
+from emos_plugin.normalization import OBS_CLIP, NormalizerState, ObservationStats  # noqa: F401 (re-exported)
 
 
 def training_obs_stats(vector_env: gym.vector.SyncVectorEnv) -> ObservationStats:
-    """Snapshot of the training observation statistics, pooled over the sub-environments.
-
-    MOPPO's ``make_env`` gives each sub-environment its own NormalizeObservation; their running
-    moments are merged (count-weighted, the parallel variance formula) into one frozen copy.
-    """
-    normalizers = [_find_normalizer(e) for e in vector_env.envs]
-    first = normalizers[0].obs_rms
-    pooled = RunningMeanStd(shape=first.mean.shape, dtype=np.float64)
-    pooled.mean, pooled.var, pooled.count = first.mean.astype(np.float64), first.var.astype(np.float64), first.count
-    for n in normalizers[1:]:
-        pooled.update_from_moments(n.obs_rms.mean, n.obs_rms.var, n.obs_rms.count)
-    return ObservationStats(pooled.mean.copy(), pooled.var.copy(), float(normalizers[0].epsilon))
+    """Snapshot of the training observation statistics currently in ``vector_env``, pooled over its sub-environments."""
+    return NormalizerState.capture(vector_env).obs_stats()
 
 
 def act(network: torch.nn.Module, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
@@ -74,44 +35,54 @@ def act(network: torch.nn.Module, obs: np.ndarray, deterministic: bool = True) -
 def evaluate_networks(
     networks: Sequence[torch.nn.Module],
     env_id: str,
-    obs_stats: ObservationStats | None,
+    obs_stats: ObservationStats | Sequence[ObservationStats | None] | None,
     num_episodes: int = 5,
     gamma: float = 0.99,
     seed: int = 0,
     deterministic: bool = True,
     env_kwargs: dict | None = None,
-) -> np.ndarray:
+    return_lengths: bool = False,
+) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """Discounted raw vector returns of every network over ``num_episodes`` episodes; shape (P, E, m).
 
-    ``obs_stats=None`` feeds raw observations (how morl-baselines' PGMORL evaluates). Episode e
-    of every policy starts from ``reset(seed=seed + e)`` so policies are compared on the same
-    initial states. Actions are clipped to the action space, as MOPPO's ClipAction does.
+    ``obs_stats`` is one frozen normalization for all networks or a sequence of one per network;
+    None feeds raw observations (how morl-baselines' PGMORL evaluates). Episode e of every policy
+    starts from ``reset(seed=seed + e)`` so policies are compared on the same initial states.
+    Actions are clipped to the action space, as MOPPO's ClipAction does. With ``return_lengths``
+    also returns the (P, E) episode lengths (environment steps).
     """
     if num_episodes < 1:
         raise ValueError(f"num_episodes must be >= 1; got {num_episodes}")
     P, E = len(networks), int(num_episodes)
+    stats = list(obs_stats) if isinstance(obs_stats, (list, tuple)) else [obs_stats] * P
+    if len(stats) != P:
+        raise ValueError(f"obs_stats must be one statistics object or one per network ({P}); got {len(stats)}")
     envs = [mo_gym.make(env_id, **(env_kwargs or {})) for _ in range(P * E)]
     low, high = envs[0].action_space.low, envs[0].action_space.high
     m = envs[0].unwrapped.reward_space.shape[0]
     obs = np.stack([env.reset(seed=seed + (j % E))[0] for j, env in enumerate(envs)]).astype(np.float64)
     returns = np.zeros((P * E, m))
+    lengths = np.zeros(P * E, dtype=np.int64)
     discount = np.ones(P * E)
     active = np.ones(P * E, dtype=bool)
     while active.any():
-        x = obs if obs_stats is None else obs_stats.transform(obs)
         actions = np.zeros((P * E,) + envs[0].action_space.shape, dtype=np.float32)
         for p, net in enumerate(networks):
             rows = np.arange(p * E, (p + 1) * E)
             rows = rows[active[rows]]
             if rows.size:
-                actions[rows] = act(net, x[rows], deterministic)
+                x = obs[rows] if stats[p] is None else stats[p].transform(obs[rows])
+                actions[rows] = act(net, x, deterministic)
         for j in np.flatnonzero(active):
             o, r, terminated, truncated, _ = envs[j].step(np.clip(actions[j], low, high))
             returns[j] += discount[j] * np.asarray(r, dtype=np.float64)
             discount[j] *= gamma
+            lengths[j] += 1
             obs[j] = o
             if terminated or truncated:
                 active[j] = False
     for env in envs:
         env.close()
+    if return_lengths:
+        return returns.reshape(P, E, m), lengths.reshape(P, E)
     return returns.reshape(P, E, m)

@@ -124,3 +124,16 @@ def mutate(params: torch.Tensor, rate: float, rng: np.random.Generator) -> torch
         raise ValueError(f"rate must be finite and >= 0; got {rate!r}")
     noise = torch.from_numpy(rng.standard_normal(params.numel())).to(params.dtype).reshape(params.shape)
     return params.detach() + rate * noise
+
+
+def dominated_by(point: np.ndarray, others: np.ndarray) -> bool:
+    """True when some row of ``others`` Pareto-dominates ``point`` (>= everywhere, > somewhere): a destroyed child."""
+    p = np.asarray(point, dtype=np.float64)
+    o = np.asarray(others, dtype=np.float64).reshape(-1, p.shape[0])
+    return bool(np.any(np.all(o >= p, axis=1) & np.any(o > p, axis=1)))
+
+
+def related(roots: np.ndarray, a: int, b: int) -> bool:
+    """Whether members a and b descend from the same warm-up member (``roots`` holds each member's origin)."""
+    r = np.asarray(roots)
+    return bool(r[a] == r[b])

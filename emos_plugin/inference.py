@@ -36,7 +36,8 @@ import torch as th
 from morl_baselines.common.morl_algorithm import MOPolicy
 
 from emos_plugin import selection as sel
-from emos_plugin.evaluation import ObservationStats, act
+from emos_plugin.evaluation import act
+from emos_plugin.normalization import NormalizerState, ObservationStats
 from emos_plugin.plotting import save_figure
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -132,6 +133,7 @@ class Member:
     evaluation: np.ndarray
     weights: np.ndarray
     label: str
+    reward_scale: Optional[np.ndarray] = None  # (m,) this member's normalized-to-raw reward factors (else the population's)
 
     def observe(self, obs: np.ndarray) -> np.ndarray:
         """The raw observation(s) normalized as in this member's training."""
@@ -185,8 +187,9 @@ class Population:
             for m in self.members:
                 device = next(m.network.parameters(), th.empty(0)).device
                 x = th.as_tensor(m.observe(obs)[None], dtype=th.float32, device=device)
-                out.append(m.network.get_value(x)[0].cpu().numpy())
-        return np.stack(out).astype(np.float64) * self.reward_scale
+                scale = self.reward_scale if m.reward_scale is None else m.reward_scale
+                out.append(m.network.get_value(x)[0].cpu().numpy().astype(np.float64) * scale)
+        return np.stack(out)
 
     def action(self, index: int, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
         """Action of member ``index`` for one raw observation (mean action if deterministic), clipped."""
@@ -202,7 +205,7 @@ class Population:
         members = []
         for m in self.members:
             returns = evaluate_networks([m.network], self.env_id, m.obs_stats, episodes, self.gamma, seed)[0]
-            members.append(Member(m.network, m.obs_stats, returns.mean(axis=0), m.weights, m.label))
+            members.append(Member(m.network, m.obs_stats, returns.mean(axis=0), m.weights, m.label, m.reward_scale))
         return Population(members, self.env_id, self.gamma, self.reward_scale, self.action_low, self.action_high,
                           source=f"{self.source} (re-evaluated, {episodes} episodes)")
 
@@ -210,17 +213,16 @@ class Population:
     @classmethod
     def from_emos(cls, agent: "EMOS", members: str = "archive") -> "Population":
         """Members of a trained EMOS: its Pareto ``archive`` (default) or its current ``population``."""
-        from emos_plugin.persistence import env_statistics, reward_scale
-
         _check_member_set(members)
-        scale = reward_scale(env_statistics(agent.env))
+        scale = NormalizerState.capture(agent.env).reward_scale()
         if members == "population":
-            stats = agent.obs_stats()
-            ms = [Member(a.networks, stats, np.asarray(e, dtype=np.float64), np.asarray(a.np_weights, dtype=np.float64),
-                         f"member {i}") for i, (a, e) in enumerate(zip(agent.agents, agent.evaluations))]
+            norms = [agent.member_normalizer(i) for i in range(len(agent.agents))]
+            ms = [Member(a.networks, n.obs_stats(), np.asarray(e, dtype=np.float64),
+                         np.asarray(a.np_weights, dtype=np.float64), f"member {i}", n.reward_scale())
+                  for i, (a, e, n) in enumerate(zip(agent.agents, agent.evaluations, norms))]
         else:
             ms = [Member(p.network, p.obs_stats, np.asarray(e, dtype=np.float64), np.asarray(p.weights, dtype=np.float64),
-                         f"archive {k} (member {p.member}, step {p.global_step})")
+                         f"archive {k} (member {p.member}, step {p.global_step})", _optional_array(p.reward_scale))
                   for k, (p, e) in enumerate(zip(agent.archive.individuals, agent.archive.evaluations))]
         space = agent.action_space
         return cls(ms, agent.env_id, float(agent.gamma), scale, np.asarray(space.low), np.asarray(space.high),
@@ -238,18 +240,24 @@ class Population:
         _check_member_set(members)
         ckpt = path if isinstance(path, dict) else P.read_checkpoint(path)
         if members == "population":
-            stats = P.pooled_obs_stats(ckpt)
+            stats = P.member_obs_stats(ckpt)
             evals = P._np(ckpt["evaluations"])
-            ms = [Member(net, stats, evals[i], P._np(m["weights"]).astype(np.float64), f"member {i}")
+            ms = [Member(net, stats[i], evals[i], P._np(m["weights"]).astype(np.float64), f"member {i}",
+                         NormalizerState.from_list(m["normalization"]).reward_scale() if "normalization" in m else None)
                   for i, (net, m) in enumerate(zip(P.member_networks(ckpt), ckpt["members"]))]
         else:
             ms = [Member(e["network"], e["obs_stats"], e["evaluation"], P._np(e["weights"]).astype(np.float64),
-                         f"archive {k} (member {e.get('member')}, step {e.get('global_step')})")
+                         f"archive {k} (member {e.get('member')}, step {e.get('global_step')})",
+                         _optional_array(e.get("reward_scale")))
                   for k, e in enumerate(P.archive_entries(ckpt))]
         sp = ckpt["spaces"]
         return cls(ms, ckpt["init_args"]["env_id"], float(ckpt["init_args"]["gamma"]), P.reward_scale(ckpt["env_statistics"]),
                    P._np(sp["action_low"]), P._np(sp["action_high"]),
                    source=f"{'checkpoint' if isinstance(path, dict) else path}, step {ckpt['progress']['global_step']}")
+
+
+def _optional_array(x) -> Optional[np.ndarray]:
+    return None if x is None else np.asarray(x.numpy() if hasattr(x, "numpy") else x, dtype=np.float64)
 
 
 def _check_member_set(members: str) -> None:

@@ -35,7 +35,7 @@ import numpy as np
 import torch as th
 from morl_baselines.single_policy.ser.mo_ppo import MOPPONet
 
-from emos_plugin.evaluation import ObservationStats
+from emos_plugin.normalization import NormalizerState, ObservationStats
 
 if TYPE_CHECKING:  # pragma: no cover
     from emos_plugin.emos import EMOS
@@ -88,73 +88,22 @@ def _np(t: Any) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- training env statistics
-def _wrappers(env: gym.Env) -> list:
-    chain = []
-    while isinstance(env, gym.Wrapper):
-        chain.append(env)
-        env = env.env
-    return chain
-
-
-def _normalizers(env: gym.Env) -> tuple[gym.wrappers.NormalizeObservation, list]:
-    from mo_gymnasium.wrappers import MONormalizeReward
-
-    chain = _wrappers(env)
-    obs = [w for w in chain if isinstance(w, gym.wrappers.NormalizeObservation)]
-    rew = sorted((w for w in chain if isinstance(w, MONormalizeReward)), key=lambda w: w.idx)
-    if len(obs) != 1:
-        raise CheckpointError("a training sub-environment must have exactly one NormalizeObservation wrapper")
-    return obs[0], rew
-
-
 def env_statistics(vector_env: gym.vector.VectorEnv) -> list[dict]:
     """Running moments of every sub-environment's observation and reward normalizers (plain values)."""
-    out = []
-    for env in vector_env.envs:
-        obs_n, rew_n = _normalizers(env)
-        out.append({
-            "obs_mean": _plain(np.asarray(obs_n.obs_rms.mean)), "obs_var": _plain(np.asarray(obs_n.obs_rms.var)),
-            "obs_count": float(obs_n.obs_rms.count), "obs_epsilon": float(obs_n.epsilon),
-            "reward": [{"idx": int(w.idx), "mean": _plain(np.asarray(w.return_rms.mean)),
-                        "var": _plain(np.asarray(w.return_rms.var)), "count": float(w.return_rms.count),
-                        "discounted_reward": _plain(np.asarray(w.discounted_reward)), "epsilon": float(w.epsilon)}
-                       for w in rew_n],
-        })
-    return out
+    return _plain(NormalizerState.capture(vector_env).to_list())
 
 
 def restore_env_statistics(vector_env: gym.vector.VectorEnv, stats: list[dict]) -> None:
     """Write saved running moments back into the training sub-environments' normalizers."""
-    if len(stats) != len(vector_env.envs):
-        raise CheckpointError(f"checkpoint has {len(stats)} training sub-environments, the run {len(vector_env.envs)}")
-    for env, s in zip(vector_env.envs, stats):
-        obs_n, rew_n = _normalizers(env)
-        obs_n.obs_rms.mean, obs_n.obs_rms.var, obs_n.obs_rms.count = _np(s["obs_mean"]), _np(s["obs_var"]), s["obs_count"]
-        if len(rew_n) != len(s["reward"]):
-            raise CheckpointError("reward normalizers of the checkpoint and of the run differ")
-        for w, r in zip(rew_n, s["reward"]):
-            w.return_rms.mean, w.return_rms.var, w.return_rms.count = _np(r["mean"]), _np(r["var"]), r["count"]
-            w.discounted_reward = _np(r["discounted_reward"])
+    try:
+        NormalizerState.from_list(stats).apply(vector_env)
+    except ValueError as err:
+        raise CheckpointError(f"checkpoint's training statistics do not fit the run: {err}") from None
 
 
 def reward_scale(stats: list[dict]) -> np.ndarray:
-    """Per-objective factor from MOPPO's normalized rewards back to raw rewards, shape (m,).
-
-    MONormalizeReward divides reward j by sqrt(var_j + eps) of the running discounted return;
-    the sub-environments' moments are pooled count-weighted. A critic V(s) trained on normalized
-    rewards times this factor estimates the raw discounted return.
-    """
-    m = len(stats[0]["reward"])
-    scale = np.ones(m)
-    for j in range(m):
-        counts = np.array([s["reward"][j]["count"] for s in stats], dtype=np.float64)
-        means = np.array([float(_np(s["reward"][j]["mean"])) for s in stats])
-        vars_ = np.array([float(_np(s["reward"][j]["var"])) for s in stats])
-        total = counts.sum()
-        mean = (counts * means).sum() / total
-        var = (counts * (vars_ + (means - mean) ** 2)).sum() / total
-        scale[j] = np.sqrt(var + stats[0]["reward"][j]["epsilon"])
-    return scale
+    """Per-objective factor from MOPPO's normalized rewards back to raw rewards (see NormalizerState.reward_scale)."""
+    return NormalizerState.from_list(stats).reward_scale()
 
 
 # --------------------------------------------------------------------------- random states
@@ -226,9 +175,11 @@ def state_dict(agent: "EMOS") -> dict:
         "spaces": {"obs_shape": list(agent.observation_shape), "action_shape": list(action_space.shape),
                    "action_low": _plain(np.asarray(action_space.low)), "action_high": _plain(np.asarray(action_space.high)),
                    "reward_dim": int(agent.reward_dim)},
+        "preset": agent.preset,
         "members": [{"network": a.networks.state_dict(), "optimizer": a.optimizer.state_dict(),
-                     "weights": _plain(np.asarray(a.np_weights, dtype=np.float32)), "global_step": int(a.global_step)}
-                    for a in agent.agents],
+                     "weights": _plain(np.asarray(a.np_weights, dtype=np.float32)), "global_step": int(a.global_step),
+                     "normalization": _plain(n.to_list()), "root": int(r), "eval_seed": int(s)}
+                    for a, n, r, s in zip(agent.agents, agent.normalizers, agent.roots, agent.eval_seeds)],
         "evaluations": _plain(np.asarray(agent.evaluations, dtype=np.float64)),
         "episode_returns": _plain(np.asarray(agent.episode_returns, dtype=np.float64)),
         "fitness_values": _plain(np.asarray(agent.fitness_values, dtype=np.float64)),
@@ -236,8 +187,10 @@ def state_dict(agent: "EMOS") -> dict:
         "omega": _plain(getattr(agent, "omega", None)),
         "archive": [_archived_to_plain(p, e) for p, e in zip(agent.archive.individuals, agent.archive.evaluations)],
         "env_statistics": env_statistics(agent.env),
+        "children": _plain(agent.children, arrays="list"),
         "progress": {"global_step": int(agent.global_step), "generation": int(agent.generation),
-                     "warmup_done": int(getattr(agent, "warmup_done", 0)),
+                     "warmup_done": int(getattr(agent, "warmup_done", 0)), "eval_steps": int(agent.eval_steps),
+                     "train_iterations": int(agent.train_iterations), "evaluations_done": int(agent.evaluations_done),
                      "total_timesteps": getattr(agent, "total_timesteps", None)},
         "history": _plain(agent.history, arrays="list"),
         "timings": _plain(getattr(agent, "timings", None)),
@@ -271,17 +224,15 @@ def member_networks(ckpt: dict) -> list[MOPPONet]:
 
 
 def pooled_obs_stats(ckpt: dict) -> ObservationStats:
-    """Pooled training observation statistics of a checkpoint (the same pooling as ``EMOS.obs_stats``)."""
-    from gymnasium.wrappers.utils import RunningMeanStd
+    """Pooled training observation statistics of a checkpoint's training env (the same pooling as ``EMOS.obs_stats``)."""
+    return NormalizerState.from_list(ckpt["env_statistics"]).obs_stats()
 
-    stats = ckpt["env_statistics"]
-    first = stats[0]
-    pooled = RunningMeanStd(shape=tuple(first["obs_mean"].shape), dtype=np.float64)
-    pooled.mean, pooled.var, pooled.count = _np(first["obs_mean"]).astype(np.float64), \
-        _np(first["obs_var"]).astype(np.float64), first["obs_count"]
-    for s in stats[1:]:
-        pooled.update_from_moments(_np(s["obs_mean"]), _np(s["obs_var"]), s["obs_count"])
-    return ObservationStats(pooled.mean.copy(), pooled.var.copy(), float(first["obs_epsilon"]))
+
+def member_obs_stats(ckpt: dict) -> list[ObservationStats]:
+    """Each member's own frozen observation statistics (the shared ones for a run without member normalizers)."""
+    own = bool(ckpt["emos_config"].get("member_normalizers", False))
+    return [NormalizerState.from_list(m["normalization"]).obs_stats() if own and "normalization" in m
+            else pooled_obs_stats(ckpt) for m in ckpt["members"]]
 
 
 def _check_fits(agent: "EMOS", ckpt: dict) -> None:
@@ -322,7 +273,16 @@ def restore_state(agent: "EMOS", ckpt: dict) -> None:
         agent.archive.individuals.append(ArchivedPolicy(**kwargs))
         agent.archive.evaluations.append(e["evaluation"])
     restore_env_statistics(agent.env, ckpt["env_statistics"])
+    shared = NormalizerState.capture(agent.env)
+    agent.normalizers = [NormalizerState.from_list(m["normalization"]) if "normalization" in m else shared.copy()
+                         for m in ckpt["members"]]
+    agent.roots = np.array([int(m.get("root", i)) for i, m in enumerate(ckpt["members"])])
+    agent.eval_seeds = np.array([int(m.get("eval_seed", 0)) for m in ckpt["members"]], dtype=np.int64)
+    agent.children = list(ckpt.get("children", []))
     prog = ckpt["progress"]
+    agent.eval_steps = int(prog.get("eval_steps", 0))
+    agent.train_iterations = int(prog.get("train_iterations", 0))
+    agent.evaluations_done = int(prog.get("evaluations_done", 0))
     agent.global_step, agent.generation, agent.warmup_done = prog["global_step"], prog["generation"], prog["warmup_done"]
     if prog.get("total_timesteps") is not None:
         agent.total_timesteps = prog["total_timesteps"]
@@ -418,7 +378,8 @@ def load_checkpoint(path: PathLike, **overrides: Any) -> "EMOS":
     dropped = set(ckpt["emos_config"]) - known
     if dropped:
         logger.warning("ignoring EMOS parameters unknown to this version: %s", sorted(dropped))
-    kwargs = {**ckpt["init_args"], "log": False, **config, **overrides}
+    # Checkpoints written before presets existed ran what is now the "thesis" preset.
+    kwargs = {**ckpt["init_args"], "log": False, "preset": ckpt.get("preset", "thesis"), **config, **overrides}
     kwargs["origin"] = np.asarray(kwargs["origin"], dtype=np.float64)
     agent = EMOS(**kwargs)
     restore_state(agent, ckpt)

@@ -48,6 +48,19 @@ def exploration_weight(global_step: int, total_timesteps: int, scale: float = 0.
     return float(scale * np.exp(-global_step / total_timesteps))
 
 
+def objective_ranges(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-objective (low, span) of a set of return vectors; a zero span becomes 1 (scale-aware 4.2)."""
+    p = _as_evaluations(points)
+    low, span = p.min(axis=0), np.ptp(p, axis=0)
+    return low, np.where(span > 0, span, 1.0)
+
+
+def rescale(points: np.ndarray, ranges: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """(points - low) / span: objectives on a common scale, [0, 1] over the set the ranges came from (4.2)."""
+    low, span = ranges
+    return (np.asarray(points, dtype=np.float64) - low) / span
+
+
 def selection_scores(
     evaluations: np.ndarray,
     reference: np.ndarray,
@@ -55,15 +68,21 @@ def selection_scores(
     total_timesteps: int,
     scale: float = 0.8,
     uncertainties: np.ndarray | None = None,
+    ranges: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """Score S = -R * beta - U * alpha of each policy (thesis 4.2, score equation); shape (P,).
 
-    ``uncertainties`` replaces U(e) when given (for example :func:`episode_uncertainty`).
+    ``uncertainties`` replaces U(e) when given (for example :func:`episode_uncertainty`). With
+    ``ranges`` (:func:`objective_ranges`), evaluations and reference are rescaled by them before R
+    and U(e) are taken, so no objective dominates the score by its units.
     """
     alpha = exploration_weight(global_step, total_timesteps, scale)
     beta = 1.0 - alpha
-    u = uncertainty(evaluations) if uncertainties is None else np.asarray(uncertainties, dtype=np.float64)
-    return -regret(evaluations, reference) * beta - u * alpha
+    e, r = np.asarray(evaluations, dtype=np.float64), np.asarray(reference, dtype=np.float64)
+    if ranges is not None:
+        e, r = rescale(e, ranges), rescale(r, ranges)
+    u = uncertainty(e) if uncertainties is None else np.asarray(uncertainties, dtype=np.float64)
+    return -regret(e, r) * beta - u * alpha
 
 
 def select_policies(scores: np.ndarray, strategy: str = "worst", n: int = 1) -> np.ndarray:

@@ -1,0 +1,155 @@
+"""A member's normalization state: the running moments of MOPPO's training wrappers, and their frozen view.
+
+MOPPO's ``make_env`` wraps every training sub-environment in gymnasium's ``NormalizeObservation``
+and one mo-gymnasium ``MONormalizeReward`` per objective. :class:`NormalizerState` holds those
+moments as plain numpy arrays (one entry per sub-environment), can be swapped into and out of a
+vector env (:meth:`NormalizerState.apply`, :meth:`NormalizerState.capture`), and gives the frozen
+observation normalization used to evaluate a policy (:meth:`NormalizerState.obs_stats`) and the
+reward scales that turn a critic's normalized values into raw returns (:meth:`NormalizerState.reward_scale`).
+EMOS, evaluation, persistence and inference all use this module; it imports none of them.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.wrappers.utils import RunningMeanStd
+
+OBS_CLIP = 10.0  # morl-baselines' MOPPO make_env clips normalized observations to [-10, 10]
+
+
+@dataclass(frozen=True)
+class ObservationStats:
+    """Frozen observation normalization: clip((obs - mean) / sqrt(var + epsilon), -clip, clip)."""
+
+    mean: np.ndarray
+    var: np.ndarray
+    epsilon: float = 1e-8
+    clip: float = OBS_CLIP
+
+    def transform(self, obs: np.ndarray) -> np.ndarray:
+        """Normalize a batch (or a single) observation exactly as MOPPO's training wrappers do."""
+        normed = np.float32((obs - self.mean) / np.sqrt(self.var + self.epsilon))
+        return np.clip(normed, -self.clip, self.clip)
+
+    def to_dict(self) -> dict:
+        """Plain-array form (for checkpoints)."""
+        return {"mean": np.asarray(self.mean), "var": np.asarray(self.var), "epsilon": self.epsilon, "clip": self.clip}
+
+
+def _arr(x: Any) -> np.ndarray:
+    """numpy copy of an array-like (numpy array, CPU tensor, number); 0-d stays 0-d."""
+    if hasattr(x, "detach"):
+        x = x.detach().cpu().numpy()
+    return np.array(x, copy=True)
+
+
+def _wrappers(env: gym.Env) -> tuple[gym.wrappers.NormalizeObservation, list]:
+    from mo_gymnasium.wrappers import MONormalizeReward
+
+    chain = []
+    while isinstance(env, gym.Wrapper):
+        chain.append(env)
+        env = env.env
+    obs = [w for w in chain if isinstance(w, gym.wrappers.NormalizeObservation)]
+    rew = sorted((w for w in chain if isinstance(w, MONormalizeReward)), key=lambda w: w.idx)
+    if len(obs) != 1:
+        raise ValueError("a training sub-environment must have exactly one gymnasium NormalizeObservation wrapper")
+    return obs[0], rew
+
+
+def pooled_moments(means: Sequence[np.ndarray], variances: Sequence[np.ndarray], counts: Sequence[float]):
+    """Count-weighted pooled (mean, var, count) of several running moments (the parallel variance formula)."""
+    pooled = RunningMeanStd(shape=np.shape(means[0]), dtype=np.float64)
+    pooled.mean = np.asarray(means[0], dtype=np.float64).copy()
+    pooled.var = np.asarray(variances[0], dtype=np.float64).copy()
+    pooled.count = float(counts[0])
+    for m, v, c in zip(means[1:], variances[1:], counts[1:]):
+        pooled.update_from_moments(np.asarray(m, dtype=np.float64), np.asarray(v, dtype=np.float64), float(c))
+    return pooled.mean, pooled.var, pooled.count
+
+
+@dataclass
+class NormalizerState:
+    """Observation and reward normalizer moments of the training sub-environments, one dict per sub-env.
+
+    Each entry: ``obs_mean``, ``obs_var`` (obs_dim,), ``obs_count``, ``obs_epsilon`` and ``reward``, a
+    list (one per objective, by ``idx``) of ``mean``, ``var``, ``count``, ``discounted_reward`` and
+    ``epsilon`` of MONormalizeReward's running discounted return.
+    """
+
+    envs: list[dict]
+
+    @classmethod
+    def capture(cls, vector_env: gym.vector.VectorEnv) -> "NormalizerState":
+        """Copy of the moments currently held by ``vector_env``'s sub-environment wrappers."""
+        out = []
+        for env in vector_env.envs:
+            obs_n, rew_n = _wrappers(env)
+            out.append({
+                "obs_mean": _arr(obs_n.obs_rms.mean), "obs_var": _arr(obs_n.obs_rms.var),
+                "obs_count": float(obs_n.obs_rms.count), "obs_epsilon": float(obs_n.epsilon),
+                "reward": [{"idx": int(w.idx), "mean": _arr(w.return_rms.mean), "var": _arr(w.return_rms.var),
+                            "count": float(w.return_rms.count), "discounted_reward": _arr(w.discounted_reward),
+                            "epsilon": float(w.epsilon)} for w in rew_n],
+            })
+        return cls(out)
+
+    def apply(self, vector_env: gym.vector.VectorEnv) -> None:
+        """Write these moments (copies) into ``vector_env``'s wrappers; the env then trains with them."""
+        if len(self.envs) != len(vector_env.envs):
+            raise ValueError(f"normalizer state has {len(self.envs)} sub-environments, the env {len(vector_env.envs)}")
+        for env, s in zip(vector_env.envs, self.envs):
+            obs_n, rew_n = _wrappers(env)
+            obs_n.obs_rms.mean, obs_n.obs_rms.var = _arr(s["obs_mean"]), _arr(s["obs_var"])
+            obs_n.obs_rms.count = s["obs_count"]
+            if len(rew_n) != len(s["reward"]):
+                raise ValueError(f"normalizer state has {len(s['reward'])} reward normalizers, the env {len(rew_n)}")
+            for w, r in zip(rew_n, s["reward"]):
+                w.return_rms.mean, w.return_rms.var = _arr(r["mean"]), _arr(r["var"])
+                w.return_rms.count = r["count"]
+                w.discounted_reward = _arr(r["discounted_reward"])
+
+    def copy(self) -> "NormalizerState":
+        """Deep copy (a child inherits its parent's state through this)."""
+        return NormalizerState(copy.deepcopy(self.envs))
+
+    def obs_stats(self) -> ObservationStats:
+        """Frozen observation normalization, the sub-environments' moments pooled count-weighted."""
+        mean, var, _ = pooled_moments([s["obs_mean"] for s in self.envs], [s["obs_var"] for s in self.envs],
+                                      [s["obs_count"] for s in self.envs])
+        return ObservationStats(mean.copy(), var.copy(), float(self.envs[0]["obs_epsilon"]))
+
+    def reward_scale(self) -> np.ndarray:
+        """(m,) factors from MOPPO's normalized rewards back to raw rewards: sqrt(pooled var + eps) per objective.
+
+        MONormalizeReward divides reward j by the standard deviation of its running discounted return;
+        a critic V(s) trained on normalized rewards times this factor estimates the raw discounted return.
+        """
+        m = len(self.envs[0]["reward"])
+        scale = np.ones(m)
+        for j in range(m):
+            rs = [s["reward"][j] for s in self.envs]
+            _, var, _ = pooled_moments([r["mean"] for r in rs], [r["var"] for r in rs], [r["count"] for r in rs])
+            scale[j] = np.sqrt(float(var) + rs[0]["epsilon"])
+        return scale
+
+    def to_list(self) -> list[dict]:
+        """Plain nested lists/dicts of numpy arrays and numbers (persistence turns them into tensors)."""
+        return copy.deepcopy(self.envs)
+
+    @classmethod
+    def from_list(cls, envs: list[dict]) -> "NormalizerState":
+        """Inverse of :meth:`to_list`; array-likes (numpy arrays or CPU tensors) become numpy arrays."""
+        out = []
+        for s in envs:
+            out.append({"obs_mean": _arr(s["obs_mean"]), "obs_var": _arr(s["obs_var"]), "obs_count": float(s["obs_count"]),
+                        "obs_epsilon": float(s["obs_epsilon"]),
+                        "reward": [{"idx": int(r["idx"]), "mean": _arr(r["mean"]), "var": _arr(r["var"]),
+                                    "count": float(r["count"]), "discounted_reward": _arr(r["discounted_reward"]),
+                                    "epsilon": float(r["epsilon"])} for r in s["reward"]]})
+        return cls(out)
