@@ -41,6 +41,20 @@ def derived_seed(seed: int, space: int, counter: int) -> int:
     return int(space + np.random.SeedSequence([int(seed), tag, int(counter)]).generate_state(1)[0] % _SEED_SPACE)
 
 
+class EnvStepCounter(gym.Wrapper):
+    """Counts the ``step`` calls of one training sub-environment (real transitions; vector-env autoreset
+    steps, which MOPPO also counts, are not env steps)."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self.steps = 0
+
+    def step(self, action):
+        """Step the env and count it."""
+        self.steps += 1
+        return self.env.step(action)
+
+
 @dataclass
 class ArchivedPolicy:
     """A policy of the Pareto archive: a copy of its network, the observation statistics it was evaluated with
@@ -200,6 +214,7 @@ class EMOS(PGMORL):
                 net_arch, num_minibatches, update_epochs, learning_rate, anneal_lr, clip_coef, ent_coef, vf_coef,
                 clip_vloss, max_grad_norm, norm_adv, target_kl, gae, gae_lambda, device, group,
             )
+        self.env.envs = [EnvStepCounter(e) for e in self.env.envs]  # global_step counts real env steps
         self.delta_weight = delta_weight
         self.predictor = None  # PGMORL's prediction model is not used by EMOS (thesis 4.1)
         self.origin = origin
@@ -443,7 +458,11 @@ class EMOS(PGMORL):
 
     # ----------------------------------------------------------------- training
     def warmup_steps_needed(self) -> int:
-        """Environment steps of the warm-up: warmup_iterations * pop_size * num_envs * steps_per_iteration."""
+        """Upper bound of the warm-up's environment steps: warmup_iterations * pop_size * num_envs * steps_per_iteration.
+
+        MOPPO's iterations are num_envs * steps_per_iteration vector steps; ``global_step`` counts the
+        real env steps among them (a vector step right after an episode end only resets that sub-env).
+        """
         return self.warmup_iterations * self.pop_size * self.num_envs * self.steps_per_iteration
 
     def _train_agent(self, i: int) -> None:
@@ -460,15 +479,21 @@ class EMOS(PGMORL):
             agent.seed = None if self.seed is None else derived_seed(self.seed, _TRAIN_SEEDS, self.train_iterations)
         self.train_iterations += 1
         max_iterations = max(1, self.total_timesteps // (self.steps_per_iteration * self.num_envs))
+        before = self.env_steps()
         t0 = time.perf_counter()
         with contextlib.redirect_stdout(io.StringIO()):  # MOPPO.train prints its SPS
             agent.train(self.start_time, self.train_iterations, max_iterations)
         self.timings["train"] += time.perf_counter() - t0
         if cfg.member_normalizers:
             self.normalizers[i] = NormalizerState.capture(self.env)
-        self.global_step += self.steps_per_iteration * self.num_envs
+        taken = self.env_steps() - before
+        self.global_step += taken
         if self._bar is not None:
-            self._bar.update(self.steps_per_iteration * self.num_envs)
+            self._bar.update(taken)
+
+    def env_steps(self) -> int:
+        """Real environment steps taken by the training sub-environments since construction (this process)."""
+        return sum(e.steps for e in self.env.envs)
 
     def _log_metrics(self, ref_point: np.ndarray, known_pareto_front, extra: dict) -> None:
         front = list(self.archive.evaluations)

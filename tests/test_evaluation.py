@@ -16,9 +16,9 @@ GAMMA = 0.99
 def trained():
     agent = EMOS("mo-hopper-2d-v4", seed=0, num_envs=2, steps_per_iteration=512, num_minibatches=4,
                  update_epochs=2, log=False, progress_bar=False)
-    agent.start_time = 0.0
-    for it in range(2):
-        agent._train_agent(3, it, 2)
+    agent.start_time, agent.total_timesteps = 0.0, 4 * 2 * 512
+    for _ in range(2):
+        agent._train_agent(3)
     return agent
 
 

@@ -68,3 +68,31 @@ def test_bad_shapes_are_rejected():
 
 def test_ideal_point_is_componentwise_max():
     assert sel.ideal_point(np.array([[1.0, 5.0], [3.0, 2.0]])).tolist() == [3.0, 5.0]
+
+
+def test_gap_weight_of_a_hand_built_front():
+    from emos_plugin.weights import gap_weight, largest_gap
+
+    front = np.array([[0.0, 1.0], [0.2, 0.95], [0.3, 0.9], [0.9, 0.2], [1.0, 0.0], [0.1, 0.1]])  # last: dominated
+    assert largest_gap(front) == (2, 3)
+    w, gap = gap_weight(front)
+    # normal to the segment (0.3, 0.9) -> (0.9, 0.2): (0.9 - 0.2, 0.9 - 0.3) / 1.3
+    assert gap == (2, 3) and w == pytest.approx([0.7 / 1.3, 0.6 / 1.3])
+    assert float(w @ front[2]) == pytest.approx(float(w @ front[3]))
+    assert gap_weight(np.array([[1.0, 1.0], [0.5, 0.5]])) is None  # one non-dominated point: no gap
+
+
+def test_least_covered_weight():
+    from emos_plugin.weights import least_covered_weight
+
+    cands = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [1 / 3, 1 / 3, 1 / 3]])
+    members = np.array([[0.9, 0.1, 0], [0, 0.9, 0.1], [0.3, 0.3, 0.4]])
+    assert np.array_equal(least_covered_weight(cands, members), np.float32([0, 0, 1]))
+
+
+def test_rescale_puts_objectives_on_unit_range():
+    pts = np.array([[0.0, 10.0], [300.0, 40.0], [150.0, 25.0]])
+    r = sel.objective_ranges(pts)
+    assert np.allclose(sel.rescale(pts, r), [[0, 0], [1, 1], [0.5, 0.5]])
+    flat = sel.objective_ranges(np.array([[1.0, 5.0], [2.0, 5.0]]))
+    assert flat[1][1] == 1.0  # a zero span is not divided by

@@ -1,0 +1,379 @@
+"""EMOS's wiring: what is selected, evaluated, counted and inherited is what the code says and logs."""
+
+import dataclasses
+
+import gymnasium as gym
+import mo_gymnasium as mo_gym
+import numpy as np
+import pytest
+import torch
+
+from emos_plugin import EMOS
+from emos_plugin import evaluation as evaluation_module
+from emos_plugin import selection as sel
+from emos_plugin.config import PRESETS, EMOSConfig
+from emos_plugin.evaluation import evaluate_networks
+from emos_plugin.normalization import NormalizerState
+from emos_plugin.weights import candidate_weights
+
+REF = np.array([-100.0, -100.0])
+SMALL = dict(num_envs=2, steps_per_iteration=64, warmup_iterations=1, evolutionary_iterations=1,
+             num_minibatches=2, update_epochs=1, num_eval_episodes=2, log=False, progress_bar=False)
+
+
+def _agent(env_id="mo-hopper-2d-v4", seed=0, **kw):
+    return EMOS(env_id, seed=seed, **{**SMALL, **kw})
+
+
+def _warmed(seed=0, **kw):
+    """An agent after its warm-up and a first evaluation, ready for run_generation by hand."""
+    agent = _agent(seed=seed, **kw)
+    agent.train(agent.warmup_steps_needed(), ref_point=REF)
+    agent.total_timesteps = agent.global_step + 10**6
+    return agent
+
+
+class _StepCounter(gym.Wrapper):
+    """Counts env.step calls of one training sub-environment and remembers the start state of each
+    iteration (resets from a seed; autoresets inside an iteration pass none)."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.steps, self.resets = 0, []
+
+    def step(self, action):
+        self.steps += 1
+        return self.env.step(action)
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        if kwargs.get("seed") is not None:
+            self.resets.append(np.concatenate([self.env.unwrapped.data.qpos, self.env.unwrapped.data.qvel]))
+        return obs, info
+
+
+def _count_steps(agent):
+    counters = []
+    for k, env in enumerate(agent.env.envs):
+        counters.append(_StepCounter(env))
+        agent.env.envs[k] = counters[-1]
+    return counters
+
+
+# ----------------------------------------------------------------------------------------- selection
+def test_updated_member_is_argmin_of_the_logged_scores():
+    agent = _warmed(seed=3)
+    for _ in range(3):
+        evals, archive = agent.evaluations.copy(), np.array(agent.archive.evaluations)
+        ranges = sel.objective_ranges(np.vstack([evals, archive]))
+        ideal = np.vstack([evals, archive]).max(axis=0)
+        expected = sel.selection_scores(sel.rescale(evals, ranges), sel.rescale(ideal, ranges), agent.global_step,
+                                        agent.total_timesteps, agent.config.exploration_scale)
+        info = agent.run_generation(REF)
+        assert np.allclose(info["scores"], expected)
+        assert info["selected"] == int(np.argmin(expected)) == int(np.argmin(info["scores"]))
+
+
+def test_scale_aware_selection_does_not_always_pick_the_most_unbalanced():
+    # Objective 1 spans 300 units, objective 2 only 30: raw variance is all objective 1's imbalance.
+    evals = np.array([[300.0, 0.0], [0.0, 30.0], [60.0, 6.0], [280.0, 28.0]])
+    ideal = evals.max(axis=0)
+    raw = sel.selection_scores(evals, ideal, 200, 100, 0.8)
+    assert int(np.argmin(raw)) == 0 == int(np.argmax(np.abs(evals[:, 0] - evals[:, 1])))  # the thesis form
+    scaled = sel.selection_scores(evals, ideal, 200, 100, 0.8, ranges=sel.objective_ranges(evals))
+    # by hand: alpha = 0.8 e^-2 = 0.10827; on [0, 1]^2 member 2 is (0.2, 0.2): R = 0.8 sqrt(2) = 1.13137,
+    # U = 0, S = -0.89173 * 1.13137 = -1.00888; member 0 is (1, 0): R = 1, U = 0.25, S = -0.91880
+    assert scaled[2] == pytest.approx(-1.00888, abs=1e-4) and scaled[0] == pytest.approx(-0.91880, abs=1e-4)
+    assert int(np.argmin(scaled)) == 2
+
+
+@pytest.mark.parametrize("option,values", [
+    ("regret_reference", ("ideal", "ref_point")),
+    ("uncertainty_mode", ("objectives", "episodes")),
+    ("selection_scale", ("range", "raw")),
+])
+def test_selection_options_change_the_scores(option, values):
+    agent = _warmed(seed=1)
+    agent.episode_returns = agent.episode_returns + np.random.default_rng(0).normal(0, 5, agent.episode_returns.shape)
+    scores = []
+    for v in values:
+        object.__setattr__(agent.config, option, v)
+        scores.append(agent.selection(REF)["scores"])
+    assert not np.allclose(scores[0], scores[1])
+
+
+def test_novelty_neighbours_change_the_novelty():
+    agent = _warmed(seed=1)
+    novelty = {}
+    for v in ("population", "archive", "both"):
+        object.__setattr__(agent.config, "novelty_neighbours", v)
+        agent.compute_fitness(agent.total_timesteps)
+        novelty[v] = agent.novelty_values.copy()
+    assert not np.allclose(novelty["population"], novelty["archive"])
+    assert not np.allclose(novelty["archive"], novelty["both"]) or len(agent.archive.evaluations) == 0
+
+
+# ----------------------------------------------------------------------------------------- weights
+def test_weight_strategies():
+    keep = _warmed(seed=2, weight_strategy="keep", evolution=False)
+    before = [a.np_weights.copy() for a in keep.agents]
+    info = keep.run_generation(REF)
+    assert np.array_equal(keep.agents[info["selected"]].np_weights, before[info["selected"]])
+
+    gap = _warmed(seed=2, weight_strategy="gap", evolution=False)
+    target = gap.gap_target()
+    info = gap.run_generation(REF)
+    assert target is not None and np.allclose(gap.agents[info["selected"]].np_weights, target[0])
+
+    rnd = _warmed(seed=2, weight_strategy="random", evolution=False)
+    info = rnd.run_generation(REF)
+    cands = candidate_weights(rnd.delta_weight, 2)
+    w = rnd.agents[info["selected"]].np_weights
+    assert np.min(np.abs(cands - w).sum(axis=1)) < 1e-6
+
+
+def _hand_front(agent):
+    """Members and archive on a hand-built front; the largest gap (on [0, 1]^2) is between (50, 90) and (200, 0)."""
+    agent.evaluations = np.array([[10.0, 95.0], [60.0, 80.0], [190.0, 5.0], [100.0, 40.0]])
+    front = [np.array(p) for p in ([0.0, 100.0], [50.0, 90.0], [200.0, 0.0])]
+    agent.archive.evaluations = front
+    agent.archive.individuals = agent.archive.individuals[:1] * len(front)
+
+
+def test_gap_target_on_a_hand_built_front():
+    agent = _warmed(seed=4)
+    _hand_front(agent)
+    w, (a, b) = agent.gap_target()
+    # by hand: ranges low (0, 0), span (200, 100); on [0, 1]^2 the front is (0, 1), (0.25, 0.9), (1, 0);
+    # gaps 0.269 and 1.172; w = (0.9 - 0, 1 - 0.25) / 1.65 = (0.54545, 0.45455)
+    assert np.allclose(a, [50, 90]) and np.allclose(b, [200, 0])
+    assert w == pytest.approx([0.54545, 0.45455], abs=1e-5)
+
+
+def test_child_takes_the_gap_weight_and_its_parents_statistics():
+    agent = _warmed(seed=4, child_weight="gap", crossover_mode="related", child_finetune_iterations=0)
+    _hand_front(agent)
+    agent.compute_fitness(agent.total_timesteps)
+    target = agent.gap_target()
+    step = agent.evolve()
+    slot, source = int(step.replaced[0]), step.parent_pairs[0][0]
+    assert np.allclose(agent.agents[slot].np_weights, target[0])
+    assert not step.crossover[0]  # warm-up members come from different initialisations: a clone
+    assert agent.roots[slot] == agent.roots[source]
+    a, b = agent.normalizers[slot].envs, agent.normalizers[source].envs
+    assert all(np.array_equal(x["obs_mean"], y["obs_mean"]) and x["obs_count"] == y["obs_count"] for x, y in zip(a, b))
+    # the source is the parent nearest to the middle of the gap, (125, 45): member 3 (100, 40) if it is a parent
+    mid = np.array([125.0, 45.0])
+    ranges = agent._ranges()
+    d = [np.linalg.norm(sel.rescale(agent.evaluations[p], ranges) - sel.rescale(mid, ranges)) for p in step.parent_pairs[0]]
+    assert d[0] <= d[1]
+
+
+def test_related_crossover_only_between_relatives():
+    agent = _warmed(seed=4, recombination_rate=1.0, crossover_mode="related", child_weight="slot")
+    agent.compute_fitness(agent.total_timesteps)
+    assert not agent.evolve().crossover[0]  # unrelated warm-up members: cloned
+    agent.roots[:] = 0
+    assert agent.evolve().crossover[0]  # relatives: crossed
+    thesis = _warmed(seed=4, recombination_rate=1.0, crossover_mode="any", child_weight="slot")
+    thesis.compute_fitness(thesis.total_timesteps)
+    assert thesis.evolve().crossover[0]
+
+
+def test_more_than_two_parents():
+    agent = _warmed(seed=5, pop_size=5, num_parents=3)
+    agent.compute_fitness(agent.total_timesteps)
+    step = agent.evolve()
+    assert len(step.parents) == 3 and set(step.parent_pairs[0]) <= set(step.parents.tolist())
+    assert int(step.replaced[0]) not in step.parents
+
+
+# ----------------------------------------------------------------------------------------- normalizers
+def test_idle_member_evaluation_is_unchanged_when_another_member_trains():
+    agent = _warmed(seed=6)
+    nets = [agent.agents[1].networks]
+    before = evaluate_networks(nets, agent.env_id, agent.member_obs_stats(1), 2, agent.gamma, 77)
+    for _ in range(2):
+        agent._train_agent(0)
+    after = evaluate_networks(nets, agent.env_id, agent.member_obs_stats(1), 2, agent.gamma, 77)
+    assert np.array_equal(before, after)
+    # with one shared set of statistics (the thesis) the idle member's inputs drift
+    shared = _warmed(seed=6, member_normalizers=False)
+    b = shared.member_obs_stats(1)
+    for _ in range(2):
+        shared._train_agent(0)
+    assert not np.allclose(b.mean, shared.member_obs_stats(1).mean)
+
+
+def test_each_member_trains_with_its_own_statistics():
+    agent = _warmed(seed=6)
+    mine = agent.normalizers[2].copy()
+    other = agent.normalizers[3].copy()
+    agent._train_agent(2)
+    grown = agent.normalizers[2]
+    assert grown.envs[0]["obs_count"] == mine.envs[0]["obs_count"] + agent.steps_per_iteration + 1  # + the reset
+    assert agent.normalizers[3].envs[0]["obs_count"] == other.envs[0]["obs_count"]
+
+
+def test_stored_evaluations_equal_a_rerun_with_own_statistics_and_seeds():
+    agent = _warmed(seed=7)
+    for _ in range(2):
+        agent.run_generation(REF)
+    for i in range(agent.pop_size):
+        again = evaluate_networks([agent.agents[i].networks], agent.env_id, agent.member_obs_stats(i),
+                                  agent.config.num_eval_episodes, agent.gamma, int(agent.eval_seeds[i]))[0]
+        assert np.array_equal(agent.episode_returns[i], again)
+        assert np.allclose(agent.evaluations[i], again.mean(axis=0))
+
+
+# ----------------------------------------------------------------------------------------- starts and steps
+def test_iterations_start_from_fresh_states():
+    agent = _warmed(seed=8)
+    counters = _count_steps(agent)
+    agent._train_agent(1)
+    agent._train_agent(1)
+    first, second = counters[0].resets[-2], counters[0].resets[-1]
+    assert not np.allclose(first, second)
+    fixed = _warmed(seed=8, fresh_starts=False)
+    counters = _count_steps(fixed)
+    fixed._train_agent(1)
+    fixed._train_agent(1)
+    assert np.allclose(counters[0].resets[-2], counters[0].resets[-1])  # MOPPO's own reset(seed=seed)
+
+
+def test_train_and_evaluation_seeds_are_disjoint():
+    from emos_plugin.emos import _EVAL_SEEDS, _TRAIN_SEEDS, derived_seed
+
+    train = {derived_seed(0, _TRAIN_SEEDS, k) for k in range(200)}
+    evals = {derived_seed(0, _EVAL_SEEDS, k) for k in range(200)}
+    assert max(train) + 64 < min(evals) and len(train) == 200 and len(evals) == 200
+
+
+def test_unseeded_run_stays_unseeded():
+    agent = EMOS("mo-hopper-2d-v4", seed=None, **SMALL)
+    agent.total_timesteps = 10**6
+    agent.start_time = 0.0
+    agent._train_agent(0)
+    assert agent.agents[0].seed is None
+
+
+def test_step_counter_equals_real_env_steps():
+    agent = _agent(seed=9, evolutionary_iterations=2, num_updates=2, child_finetune_iterations=1)
+    counters = _count_steps(agent)
+    batch = agent.num_envs * agent.steps_per_iteration
+    total = agent.warmup_steps_needed() + 7 * batch + 37  # does not divide evenly
+    agent.train(total, ref_point=REF)
+    real = sum(c.steps for c in counters)
+    assert agent.global_step == real <= total
+    # the run stops only when another generation's update could pass the budget
+    assert total - real < 2 * batch * agent.config.num_updates + batch
+    assert agent.generation >= 1 and agent.history[-1]["global_step"] == real
+
+
+def test_evaluation_steps_are_counted(monkeypatch):
+    import types
+
+    made = []
+
+    def counting_make(*args, **kwargs):
+        made.append(_StepCounter(mo_gym.make(*args, **kwargs)))
+        return made[-1]
+
+    agent = _warmed(seed=10)
+    before = agent.eval_steps
+    monkeypatch.setattr(evaluation_module, "mo_gym", types.SimpleNamespace(make=counting_make))
+    agent.run_generation(REF)
+    assert agent.eval_steps - before == sum(c.steps for c in made) > 0
+    assert agent.history[-1]["eval_steps"] == agent.eval_steps
+
+
+def test_learning_rate_anneals_over_the_runs_iterations():
+    agent = _agent(seed=11, anneal_lr=True, warmup_iterations=2)
+    agent.train(agent.warmup_steps_needed() * 2, ref_point=REF)
+    batch = agent.num_envs * agent.steps_per_iteration
+    max_iterations = agent.total_timesteps // batch
+    last = agent.agents[3]  # trained in the last warm-up iteration (iteration 8 of the run's 16)
+    lr = last.optimizer.param_groups[0]["lr"]
+    k = 2 * agent.pop_size  # warm-up iterations of the whole population
+    assert agent.train_iterations >= k
+    assert any(lr == pytest.approx((1 - (j - 1) / max_iterations) * agent.learning_rate) for j in range(k, agent.train_iterations + 1))
+    assert lr < agent.learning_rate * 0.9  # annealed against the run, not restarted per warm-up round
+
+
+# ----------------------------------------------------------------------------------------- archive
+def test_archived_policy_eval_mo_agrees_with_archive_on_halfcheetah():
+    from morl_baselines.common.evaluation import eval_mo
+
+    agent = _agent("mo-halfcheetah-v4", seed=12, num_eval_episodes=1)  # eval_mo acts on one observation at a time
+    with torch.no_grad():  # push the mean actions far outside [-1, 1]: the energy objective sees the clip
+        agent.agents[0].networks.actor_mean[-1].weight.mul_(1000.0)
+    agent.total_timesteps = 10**6
+    agent.evaluate_members([0])
+    k = [p.member for p in agent.archive.individuals].index(0)
+    policy, value = agent.archive.individuals[k], agent.archive.evaluations[k]
+    seed = int(agent.eval_seeds[0])
+    disc_return = eval_mo(policy, _FixedSeedReset(mo_gym.make("mo-halfcheetah-v4"), seed), np.array([0.5, 0.5]))[3]
+    assert np.allclose(disc_return, value)
+    unclipped = dataclasses.replace(policy, action_low=None, action_high=None)  # the archive before clipping
+    raw = eval_mo(unclipped, _FixedSeedReset(mo_gym.make("mo-halfcheetah-v4"), seed), np.array([0.5, 0.5]))[3]
+    assert raw[1] < value[1] - 100  # the energy objective pays for the unclipped actions
+
+
+class _FixedSeedReset(gym.Wrapper):
+    def __init__(self, env, seed):
+        super().__init__(env)
+        self._seed = seed
+
+    def reset(self, **kwargs):
+        kwargs["seed"] = self._seed
+        return self.env.reset(**kwargs)
+
+
+# ----------------------------------------------------------------------------------------- presets
+def test_presets():
+    thesis = _agent(preset="thesis")
+    for k, v in PRESETS["thesis"].items():
+        assert getattr(thesis.config, k) == v
+    assert EMOSConfig().member_normalizers and not thesis.config.member_normalizers
+    control = _agent(preset="independent")
+    assert control.config.num_updates == control.pop_size and not control.config.evolution
+    assert _agent(preset="thesis", weight_strategy="keep").config.weight_strategy == "keep"  # overrides win
+    with pytest.raises(ValueError, match="preset must be one of"):
+        _agent(preset="fast")
+
+
+def test_independent_control_trains_every_member_on_its_own_weight():
+    agent = _agent(seed=13, preset="independent")
+    weights = [a.np_weights.copy() for a in agent.agents]
+    before = [torch.nn.utils.parameters_to_vector(a.networks.parameters()).clone() for a in agent.agents]
+    batch = agent.num_envs * agent.steps_per_iteration
+    agent.train(agent.warmup_steps_needed() + 3 * agent.pop_size * batch, ref_point=REF)
+    assert agent.generation == 3 and agent.children == []
+    assert all(np.array_equal(a.np_weights, w) for a, w in zip(agent.agents, weights))
+    counts = [n.envs[0]["obs_count"] for n in agent.normalizers]
+    assert len(set(counts)) == 1  # every member trained the same number of iterations
+    assert all(not torch.equal(b, torch.nn.utils.parameters_to_vector(a.networks.parameters()))
+               for a, b in zip(agent.agents, before))
+    assert np.array_equal(agent.roots, np.arange(agent.pop_size))
+
+
+def test_children_are_recorded_against_their_parents():
+    agent = _warmed(seed=14)
+    for _ in range(3):
+        agent.run_generation(REF)
+    assert len(agent.children) == 3
+    for c in agent.children:
+        child, parents = np.array(c["evaluation"]), np.array(c["parent_evaluations"])
+        dominated = bool(np.any(np.all(parents >= child, axis=1) & np.any(parents > child, axis=1)))
+        assert c["dominated"] == dominated
+    assert agent.children_dominated_share() == pytest.approx(np.mean([c["dominated"] for c in agent.children]))
+
+
+def test_normalizer_state_round_trip_through_the_env():
+    agent = _warmed(seed=15)
+    state = agent.normalizers[1]
+    state.apply(agent.env)
+    again = NormalizerState.capture(agent.env)
+    assert all(np.array_equal(a["obs_var"], b["obs_var"]) and a["reward"][1]["count"] == b["reward"][1]["count"]
+               for a, b in zip(state.envs, again.envs))
+    assert np.allclose(state.reward_scale(), again.reward_scale())
