@@ -120,12 +120,30 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def add_ablation_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("ablation", help="per-seed ablation tables against the independent-MOPPO control")
+    p.add_argument("dir", help="results folder of `run`")
+    p.add_argument("--out", required=True, help="markdown file to write (e.g. docs/ablation-results.md)")
+    p.add_argument("--figures", default=None, help="folder of the curve figures (default: OUT's folder/figures)")
+    p.add_argument("--thesis-curves", default=None, help="folder of the thesis's curves (default: shared reference)")
+    p.set_defaults(func=cmd_ablation)
+
+
+def cmd_ablation(args: argparse.Namespace) -> int:
+    from benchmarks.ablation import build_ablation
+
+    out = build_ablation(args.dir, args.out, args.figures, args.thesis_curves)
+    logger.info("ablation tables written to %s", out)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__)
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", required=True)
     add_run_parser(sub)
     add_report_parser(sub)
+    add_ablation_parser(sub)
     return parser
 
 

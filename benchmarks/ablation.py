@@ -1,0 +1,125 @@
+"""Ablation report of EMOS configurations against the independent-MOPPO control, paired per seed.
+
+``python -m benchmarks ablation DIR --out docs/ablation.md`` reads the finished runs of a results
+folder of ``python -m benchmarks run`` (one budget), and writes per env: a table of every
+configuration (final hypervolume, EUM, cardinality, the final population's range per objective,
+the share of children dominated by a parent, train and evaluation steps, steps/s; mean with a 95%
+Student-t interval and the per-seed values), paired comparisons with the control on the same
+seeds (hypervolume ratio, EUM difference, each with a 95% t interval over seeds; "not
+established" where the interval includes 1 or 0), and curves over steps with the thesis's curves.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.config import load_toml
+from benchmarks.report import THESIS_DIR, _load, mean_ci, plot_curves
+from benchmarks.store import atomic_write_text
+
+CONTROL = "MOPPO-indep"
+PROTOCOL = "frozen-obs"
+
+
+def _run_rows(records: list[dict]) -> list[dict]:
+    rows = []
+    for r in records:
+        final = r.get("final", {}).get(PROTOCOL)
+        if final is None:
+            continue
+        s = r.get("algo_summary", {})
+        rows.append({"label": r["task"]["label"], "env": r["task"]["env"]["env_id"], "seed": int(r["task"]["seed"]),
+                     "hv": final["hypervolume"], "eum": final["eum"], "card": final["cardinality"],
+                     "range": s.get("population_range"), "dominated": s.get("children_dominated_share"),
+                     "children": s.get("children"), "train_steps": r.get("global_step"),
+                     "eval_steps": s.get("eval_steps"), "sps": r.get("steps_per_second"),
+                     "train_seconds": r.get("train_seconds"), "commit": r.get("commit")})
+    return rows
+
+
+def _cell(values: list, digits: int) -> str:
+    vals = [v for v in values if v is not None and np.isfinite(v)]
+    if not vals:
+        return "n/a"
+    mean, half, n = mean_ci(vals)
+    seeds = ", ".join(f"{v:.{digits}f}" for v in values if v is not None)
+    ci = f" ± {half:.{digits}f}" if np.isfinite(half) else ""
+    return f"{mean:.{digits}f}{ci} ({seeds})"
+
+
+def paired(values: dict[int, float], control: dict[int, float], kind: str) -> str:
+    """Per-seed paired comparison: mean of ratios (kind "ratio") or differences ("diff") with a 95% t interval."""
+    seeds = sorted(set(values) & set(control))
+    if not seeds:
+        return "no paired seeds"
+    if kind == "ratio":
+        d = [values[s] / control[s] for s in seeds]
+        null = 1.0
+    else:
+        d = [values[s] - control[s] for s in seeds]
+        null = 0.0
+    mean, half, n = mean_ci(d)
+    per = ", ".join(f"s{s}: {x:.2f}" for s, x in zip(seeds, d))
+    if not np.isfinite(half):
+        return f"{mean:.2f} (n={n}; {per}; no interval)"
+    lo, hi = mean - half, mean + half
+    verdict = "not established" if lo <= null <= hi else ("higher" if lo > null else "lower")
+    return f"{mean:.2f} [{lo:.2f}, {hi:.2f}] {verdict} (n={n}; {per})"
+
+
+def env_section(rows: list[dict], env: str, order: list[str]) -> str:
+    """Markdown tables of one env: per configuration, then paired against the control."""
+    g = [r for r in rows if r["env"] == env]
+    labels = [lab for lab in order if any(r["label"] == lab for r in g)]
+    labels += sorted({r["label"] for r in g} - set(labels))
+    out = [f"### {env}", "",
+           "| configuration | seeds | HV | EUM | cardinality | population range obj 1 | population range obj 2 | "
+           "children dominated by a parent | train steps | eval steps | steps/s |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for lab in labels:
+        rs = sorted((r for r in g if r["label"] == lab), key=lambda r: r["seed"])
+        rng = [r["range"] or [np.nan, np.nan] for r in rs]
+        out.append(" | ".join([
+            f"| {lab}", ", ".join(str(r["seed"]) for r in rs), _cell([r["hv"] for r in rs], 0),
+            _cell([r["eum"] for r in rs], 1), _cell([r["card"] for r in rs], 1),
+            _cell([x[0] for x in rng], 1), _cell([x[1] for x in rng], 1),
+            _cell([r["dominated"] for r in rs], 2), _cell([r["train_steps"] for r in rs], 0),
+            _cell([r["eval_steps"] for r in rs], 0), _cell([r["sps"] for r in rs], 0)]) + " |")
+    ctrl = {r["seed"]: r for r in g if r["label"] == CONTROL}
+    if ctrl:
+        out += ["", f"Paired with the control ({CONTROL}) on the same seeds: hypervolume ratio and EUM difference, "
+                    "mean over seeds with a 95% t interval.", "",
+                "| configuration | HV / control HV | EUM - control EUM |", "|---|---|---|"]
+        for lab in labels:
+            if lab == CONTROL:
+                continue
+            rs = {r["seed"]: r for r in g if r["label"] == lab}
+            out.append(f"| {lab} | {paired({s: r['hv'] for s, r in rs.items()}, {s: r['hv'] for s, r in ctrl.items()}, 'ratio')}"
+                       f" | {paired({s: r['eum'] for s, r in rs.items()}, {s: r['eum'] for s, r in ctrl.items()}, 'diff')} |")
+    return "\n".join(out)
+
+
+def build_ablation(dir_: str | Path, out: str | Path, figures: str | Path | None = None,
+                   thesis_dir: str | Path | None = None, order: list[str] | None = None) -> Path:
+    """Write the ablation tables (markdown, to ``out``) and curve figures (PNG, to ``figures``) of a results folder."""
+    dir_, out = Path(dir_), Path(out)
+    figures = Path(figures) if figures is not None else out.parent / "figures"
+    thesis = Path(thesis_dir) if thesis_dir is not None else THESIS_DIR
+    records, ev, _ = _load(dir_)
+    rows = _run_rows(records)
+    order = order or ["EMOS", "EMOS[thesis]", CONTROL]
+    env_cfg = load_toml("envs").get("envs", {})
+    parts = []
+    for env in sorted({r["env"] for r in rows}):
+        budgets = sorted(set(ev[ev["env"] == env]["budget"]))
+        figs = []
+        for budget in budgets:
+            path = figures / f"ablation-curves_{env}_{budget}.png"
+            plot_curves(ev, env, budget, path, thesis if thesis.exists() else None,
+                        env_cfg.get(env, {}).get("thesis_curves"))
+            figs.append(f"![curves {env} {budget}]({path.relative_to(out.parent) if path.is_relative_to(out.parent) else path})")
+        parts.append(env_section(rows, env, order) + "\n\n" + "\n".join(figs))
+    atomic_write_text(out, "\n\n".join(parts) + "\n")
+    return out
