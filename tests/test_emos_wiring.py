@@ -377,3 +377,20 @@ def test_normalizer_state_round_trip_through_the_env():
     assert all(np.array_equal(a["obs_var"], b["obs_var"]) and a["reward"][1]["count"] == b["reward"][1]["count"]
                for a, b in zip(state.envs, again.envs))
     assert np.allclose(state.reward_scale(), again.reward_scale())
+
+
+def test_checkpoint_keeps_member_state(tmp_path):
+    agent = _warmed(seed=16)
+    agent.run_generation(REF)
+    path = agent.save(tmp_path / "c.pt")
+    loaded = EMOS.load(path)
+    assert loaded.preset == agent.preset and loaded.config == agent.config
+    for a, b in zip(agent.normalizers, loaded.normalizers):
+        assert all(np.array_equal(x["obs_mean"], y["obs_mean"]) and x["obs_count"] == y["obs_count"]
+                   and np.array_equal(x["reward"][0]["var"], y["reward"][0]["var"]) for x, y in zip(a.envs, b.envs))
+    assert np.array_equal(agent.roots, loaded.roots) and np.array_equal(agent.eval_seeds, loaded.eval_seeds)
+    assert (loaded.eval_steps, loaded.train_iterations, loaded.evaluations_done) == \
+        (agent.eval_steps, agent.train_iterations, agent.evaluations_done)
+    assert loaded.children == agent.children
+    for i in range(agent.pop_size):  # each member's frozen view, hence its evaluation, survives the round trip
+        assert np.array_equal(agent.member_obs_stats(i).mean, loaded.member_obs_stats(i).mean)
