@@ -23,6 +23,7 @@ from torch.nn.utils import parameters_to_vector, vector_to_parameters
 from tqdm.auto import tqdm
 
 from emos_plugin import evolution as ev
+from emos_plugin import persistence
 from emos_plugin import selection as sel
 from emos_plugin.config import EMOSConfig, preset_config
 from emos_plugin.evaluation import act, evaluate_networks
@@ -266,9 +267,7 @@ class EMOS(PGMORL):
 
         The file holds only tensors and plain values; see :mod:`emos_plugin.persistence`.
         """
-        from emos_plugin.persistence import save_checkpoint
-
-        return save_checkpoint(self, path)
+        return persistence.save_checkpoint(self, path)
 
     @classmethod
     def load(cls, path: Union[str, os.PathLike], **overrides: Any) -> "EMOS":
@@ -277,9 +276,7 @@ class EMOS(PGMORL):
         Loads with ``torch.load(weights_only=True)``; a file that would unpickle objects raises
         :class:`emos_plugin.persistence.UnsafeCheckpointError`. Logging is off unless ``log=True``.
         """
-        from emos_plugin.persistence import load_checkpoint
-
-        return load_checkpoint(path, **overrides)
+        return persistence.load_checkpoint(path, cls, **overrides)
 
     # ----------------------------------------------------------------- evaluation
     def member_normalizer(self, i: int) -> NormalizerState:
@@ -552,7 +549,6 @@ class EMOS(PGMORL):
             resume: True continues from ``checkpoint_dir/latest.pt`` when it exists (else starts fresh);
                 a checkpoint path continues from that file; the run then ends as the uninterrupted one.
         """
-        from emos_plugin import persistence
         if ref_point is None:
             raise ValueError("ref_point is required (length = reward dimension)")
         ref = self.check_train_args(total_timesteps, ref_point)
@@ -683,3 +679,4 @@ class EMOS(PGMORL):
         return float(np.mean([c["dominated"] for c in self.children]))
 
     _bar = None
+    archived_policy_class = ArchivedPolicy  # what the archive holds (persistence rebuilds archives with it)

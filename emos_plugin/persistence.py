@@ -250,8 +250,7 @@ def _check_fits(agent: "EMOS", ckpt: dict) -> None:
 
 def restore_state(agent: "EMOS", ckpt: dict) -> None:
     """Load a checkpoint's state (read by :func:`read_checkpoint`) into a compatible ``agent`` in place."""
-    from emos_plugin.emos import ArchivedPolicy
-
+    ArchivedPolicy = type(agent).archived_policy_class
     _check_fits(agent, ckpt)
     for a, m in zip(agent.agents, ckpt["members"]):
         a.networks.load_state_dict(m["network"])
@@ -363,14 +362,14 @@ def read_checkpoint(path: PathLike) -> dict:
     return ckpt
 
 
-def load_checkpoint(path: PathLike, **overrides: Any) -> "EMOS":
-    """Rebuild an :class:`~emos_plugin.emos.EMOS` from a checkpoint.
+def load_checkpoint(path: PathLike, cls: type, **overrides: Any) -> "EMOS":
+    """Rebuild an instance of ``cls`` (:class:`~emos_plugin.emos.EMOS` or a subclass) from a checkpoint.
 
     ``overrides`` replace constructor arguments (e.g. ``log=True``, ``device``); by default the
-    loaded instance does not log to wandb (``log=False``).
+    loaded instance does not log to wandb (``log=False``). This module never imports EMOS: the
+    class comes from the caller (``EMOS.load``).
     """
     from emos_plugin.config import EMOSConfig
-    from emos_plugin.emos import EMOS
 
     ckpt = read_checkpoint(path)
     known = {f.name for f in dataclasses.fields(EMOSConfig)}
@@ -381,7 +380,7 @@ def load_checkpoint(path: PathLike, **overrides: Any) -> "EMOS":
     # Checkpoints written before presets existed ran what is now the "thesis" preset.
     kwargs = {**ckpt["init_args"], "log": False, "preset": ckpt.get("preset", "thesis"), **config, **overrides}
     kwargs["origin"] = np.asarray(kwargs["origin"], dtype=np.float64)
-    agent = EMOS(**kwargs)
+    agent = cls(**kwargs)
     restore_state(agent, ckpt)
     return agent
 
