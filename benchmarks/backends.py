@@ -1,12 +1,24 @@
-"""Execution backends over a grid of runs: a local process pool, or a Ray cluster."""
+"""Execution backends over a grid of runs: one process per run on this machine, or a Ray cluster.
+
+Local backend: every run is its own spawned process (at most ``workers`` at a time), so a worker that
+crashes, even by a signal, fails only its own run; a run past its timeout is killed and recorded as
+"timeout". Every worker dies with the runner (``PR_SET_PDEATHSIG`` on Linux, and a watchdog thread
+polling the parent pid everywhere). Ctrl-C or SIGTERM stops the grid: the in-flight runs are killed and
+recorded as "interrupted" (re-running the grid runs them again; finished runs are kept).
+"""
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import multiprocessing as mp
 import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from typing import Sequence
+import signal
+import threading
+import time
+from dataclasses import dataclass
+from multiprocessing.connection import Connection, wait
+from typing import Callable, Sequence
 
 from tqdm.auto import tqdm
 
@@ -15,45 +27,150 @@ from benchmarks.store import ResultsStore
 
 logger = logging.getLogger(__name__)
 THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+PR_SET_PDEATHSIG = 1
+POLL_SECONDS = 0.5
 
 
-def _failed(task: RunTask, err: BaseException) -> dict:
-    """Record of a run whose worker died (the run itself could not record its failure)."""
-    return {"run_id": task.run_id, "task": task.to_dict(), "status": "failed", "evaluations": [],
-            "error": f"worker crashed: {type(err).__name__}: {err}"}
+class GridInterrupted(Exception):
+    """The runner got SIGINT or SIGTERM; ``signum`` says which."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
 
 
-def _init_worker(level: int = logging.INFO) -> None:
-    """Pool worker start: one torch thread, the driver's log level."""
+def _stopped(task: RunTask, status: str, error: str, started: float | None = None) -> dict:
+    """Record of a run that could not record itself (crashed, timed out, interrupted)."""
+    now = time.time()
+    return {"run_id": task.run_id, "task": task.to_dict(), "code": task.code, "command": task.command,
+            "status": status, "evaluations": [], "error": error, "started": started, "finished": now,
+            "total_seconds": None if started is None else now - started}
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """Make this process exit when ``parent_pid`` dies: PR_SET_PDEATHSIG (Linux) and a watchdog thread."""
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    except (OSError, AttributeError):  # pragma: no cover - not Linux
+        pass
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(1.0)
+        os.kill(os.getpid(), signal.SIGKILL)
+    if os.getppid() != parent_pid:  # the parent died before the death signal was armed
+        os.kill(os.getpid(), signal.SIGKILL)
+    threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
+
+
+def _worker(task: RunTask, conn: Connection, parent_pid: int, level: int, target: Callable[[RunTask], dict]) -> None:
+    """Body of a run's process: die with the runner, leave Ctrl-C to it, run, send the record back."""
+    die_with_parent(parent_pid)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the runner stops the grid and records this run
     import torch
 
     torch.set_num_threads(1)
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s[%(process)d]: %(message)s")
+    conn.send(target(task))
+    conn.close()
 
 
-def run_local(tasks: Sequence[RunTask], store: ResultsStore, workers: int | None = None,
-              progress: bool = True) -> list[dict]:
-    """Run ``tasks`` in a spawn process pool of ``workers`` (default: the CPU count) processes."""
+@dataclass
+class _Slot:
+    task: RunTask
+    proc: mp.Process
+    conn: Connection
+    started: float
+
+
+def _kill(slot: _Slot) -> None:
+    if slot.proc.is_alive():
+        slot.proc.kill()
+    slot.proc.join(10)
+    slot.conn.close()
+
+
+def _collect(slot: _Slot, timeout_s: float | None) -> dict | None:
+    """The slot's record when its run ended (finished, crashed or past its timeout), else None."""
+    if slot.conn.poll():
+        try:
+            rec = slot.conn.recv()
+        except (EOFError, OSError) as err:
+            rec = _stopped(slot.task, "failed", f"worker crashed while sending its record: {err!r}", slot.started)
+        slot.proc.join(30)
+        _kill(slot)
+        return rec
+    if not slot.proc.is_alive():
+        slot.proc.join()
+        if slot.conn.poll():  # it sent its record and exited between the two checks
+            return _collect(slot, timeout_s)
+        code = slot.proc.exitcode
+        how = f"killed by signal {signal.Signals(-code).name}" if code is not None and code < 0 else f"exit code {code}"
+        slot.conn.close()
+        return _stopped(slot.task, "failed", f"worker crashed: {how}", slot.started)
+    if timeout_s is not None and time.time() - slot.started > timeout_s:
+        _kill(slot)
+        return _stopped(slot.task, "timeout", f"killed after the run timeout of {timeout_s / 60:g} minutes",
+                        slot.started)
+    return None
+
+
+def run_local(tasks: Sequence[RunTask], store: ResultsStore, workers: int | None = None, progress: bool = True,
+              target: Callable[[RunTask], dict] = run_one) -> list[dict]:
+    """Run ``tasks``, each in its own spawned process, ``workers`` (default: the CPU count) at a time.
+
+    ``target`` is the function a worker runs (``run_one``; tests pass others). Every record is saved
+    as soon as its run ends. Raises :class:`GridInterrupted` on SIGINT/SIGTERM after recording the
+    in-flight runs as "interrupted".
+    """
     workers = max(1, min(workers or os.cpu_count() or 1, len(tasks))) if tasks else 1
     for var in THREAD_VARS:  # inherited by the spawned workers before they import torch
         os.environ[var] = "1"
-    records = []
+    ctx = mp.get_context("spawn")
+    level = logging.getLogger().getEffectiveLevel()
+    pending, running, records = list(tasks), [], []
     bar = tqdm(total=len(tasks), desc="benchmark grid", unit="run", disable=not progress)
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                             initializer=_init_worker,
-                             initargs=(logging.getLogger().getEffectiveLevel(),)) as pool:
-        futures = {pool.submit(run_one, t): t for t in tasks}
-        for fut in as_completed(futures):
-            task = futures[fut]
-            try:
-                rec = fut.result()
-            except Exception as err:  # the worker process died (e.g. out of memory)
-                rec = _failed(task, err)
-            store.save(rec)
-            records.append(rec)
-            bar.set_postfix_str(f"{task.algo.label} {task.env.env_id} s{task.seed}: {rec['status']}")
-            bar.update()
-    bar.close()
+
+    def on_signal(signum, _frame):
+        raise GridInterrupted(signum)
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def finish(slot: _Slot, rec: dict) -> None:
+        store.save(rec)
+        records.append(rec)
+        bar.set_postfix_str(f"{slot.task.algo.label} {slot.task.env.env_id} s{slot.task.seed}: {rec['status']}")
+        bar.update()
+        if rec["status"] != "finished":
+            logger.error("run %s %s: %s", rec["run_id"], rec["status"], rec.get("error"))
+    try:
+        while pending or running:
+            while pending and len(running) < workers:
+                task = pending.pop(0)
+                recv, send = ctx.Pipe(duplex=False)
+                proc = ctx.Process(target=_worker, args=(task, send, os.getpid(), level, target),
+                                   name=f"bench-{task.run_id}")
+                proc.start()
+                send.close()
+                running.append(_Slot(task, proc, recv, time.time()))
+            wait([s.conn for s in running] + [s.proc.sentinel for s in running], timeout=POLL_SECONDS)
+            for slot in list(running):
+                t = slot.task.timeout_minutes
+                rec = _collect(slot, None if t is None else 60.0 * t)
+                if rec is not None:
+                    running.remove(slot)
+                    finish(slot, rec)
+    except GridInterrupted as err:
+        for slot in running:
+            _kill(slot)
+            finish(slot, _stopped(slot.task, "interrupted", f"the runner got {err}", slot.started))
+        running.clear()
+        raise
+    finally:
+        for slot in running:  # an unexpected error in the runner: leave no worker behind
+            _kill(slot)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        bar.close()
     return records
 
 
@@ -80,7 +197,7 @@ def run_ray(tasks: Sequence[RunTask], store: ResultsStore, address: str | None =
             try:
                 rec = ray.get(done[0])
             except Exception as err:  # the Ray worker died
-                rec = _failed(task, err)
+                rec = _stopped(task, "failed", f"worker crashed: {type(err).__name__}: {err}")
             store.save(rec)
             records.append(rec)
             bar.update()

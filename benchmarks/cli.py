@@ -7,7 +7,8 @@ import logging
 import sys
 from pathlib import Path
 
-from benchmarks.config import ALGORITHMS, parse_overrides, parse_protocol, resolve_algo, resolve_env
+from benchmarks.config import parse_overrides, parse_protocol, resolve_algo, resolve_env
+from benchmarks.registry import algorithm_names
 
 logger = logging.getLogger("benchmarks")
 DEFAULT_EVAL_POINTS = 5
@@ -25,14 +26,17 @@ def _positive(kind):
 def add_run_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="run a grid of algorithms x envs x seeds under one budget and protocol")
     p.add_argument("--algos", nargs="+", required=True, metavar="ALGO",
-                   help=f"any of {list(ALGORITHMS)}; a named variant as BASE@NAME (configs/algorithms.toml)")
+                   help=f"any of {algorithm_names()}; a named variant as BASE@NAME (configs/algorithms.toml)")
     p.add_argument("--envs", nargs="+", required=True, metavar="ENV_ID", help="continuous-action MO-Gymnasium env ids")
     p.add_argument("--seeds", nargs="+", type=int, default=[0], metavar="SEED")
     budget = p.add_mutually_exclusive_group(required=True)
     budget.add_argument("--steps", type=_positive(int), help="budget: environment steps per run")
     budget.add_argument("--minutes", type=_positive(float), help="budget: training wall-clock minutes per run "
                         "(evaluation time excluded)")
-    p.add_argument("--out", required=True, help="results folder (re-running skips finished runs)")
+    p.add_argument("--out", required=True, help="results folder (re-running skips finished runs of the same code)")
+    p.add_argument("--run-timeout", type=_positive(float), default=None, metavar="MINUTES",
+                   help="kill a run after this many minutes and record it as 'timeout' (local backend; "
+                        "default: none for --steps, 2 x budget + 10 for --minutes)")
     p.add_argument("--backend", choices=["local", "ray"], default="local")
     p.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray instance)")
     p.add_argument("--workers", type=_positive(int), default=None, help="parallel runs (default: CPU count)")
@@ -64,16 +68,17 @@ def add_report_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_report)
 
 
-def build_tasks(args: argparse.Namespace) -> list:
+def build_tasks(args: argparse.Namespace, command: str = "") -> list:
     """Validate the arguments and expand the grid into :class:`RunTask` s (errors name the parameter)."""
     import os
 
+    from benchmarks.provenance import code_version
     from benchmarks.runner import RunTask
 
     overrides = parse_overrides(args.overrides)
-    bad = sorted(set(overrides) - set(ALGORITHMS) - set(a for a in args.algos))
+    bad = sorted(set(overrides) - set(algorithm_names()) - set(a for a in args.algos))
     if bad:
-        raise ValueError(f"--set names unknown algorithm(s) {bad}; known: {list(ALGORITHMS)}")
+        raise ValueError(f"--set names unknown algorithm(s) {bad}; known: {algorithm_names()}")
     specs = [resolve_algo(a, args.preset, overrides) for a in dict.fromkeys(args.algos)]
     envs = [resolve_env(e, args.ref_point, protocol=parse_protocol(args.protocol)) for e in dict.fromkeys(args.envs)]
     if args.eval_every_steps is None and args.eval_every_seconds is None:
@@ -81,29 +86,41 @@ def build_tasks(args: argparse.Namespace) -> list:
             args.eval_every_steps = max(1, args.steps // DEFAULT_EVAL_POINTS)
         else:
             args.eval_every_seconds = args.minutes * 60 / DEFAULT_EVAL_POINTS
+    timeout = args.run_timeout
+    if timeout is None and args.minutes is not None:
+        timeout = 2 * args.minutes + 10
     mode = args.wandb_mode or os.environ.get("WANDB_MODE") or "offline"
     wandb_dir = str(Path(args.out).resolve())
     return [RunTask(algo=s, env=e, seed=seed, steps=args.steps, minutes=args.minutes,
                     eval_every_steps=args.eval_every_steps, eval_every_seconds=args.eval_every_seconds,
                     wandb_mode=mode, wandb_project=args.wandb_project, wandb_entity=args.wandb_entity,
-                    wandb_dir=wandb_dir, extra_tags=tuple(args.tags))
+                    wandb_dir=wandb_dir, extra_tags=tuple(args.tags), code=code_version(), command=command,
+                    timeout_minutes=timeout)
             for e in envs for s in specs for seed in dict.fromkeys(args.seeds)]
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from benchmarks.backends import run_local, run_ray
+    from benchmarks.backends import GridInterrupted, run_local, run_ray
     from benchmarks.store import ResultsStore
 
-    tasks = build_tasks(args)
+    if args.address and args.backend != "ray":
+        raise ValueError("--address needs --backend ray")
+    tasks = build_tasks(args, args.command_line)
+    if tasks and tasks[0].code["dirty"]:
+        logger.warning("the work tree has uncommitted changes: run ids carry %s", tasks[0].code["tag"])
     store = ResultsStore(args.out)
     todo = [t for t in tasks if not store.is_finished(t.run_id)]
     logger.info("%d runs in the grid, %d already finished, %d to run", len(tasks), len(tasks) - len(todo), len(todo))
-    if args.backend == "ray":
-        records = run_ray(todo, store, args.address, args.workers, not args.no_progress)
-    else:
-        if args.address:
-            raise ValueError("--address needs --backend ray")
-        records = run_local(todo, store, args.workers, not args.no_progress)
+    try:
+        if args.backend == "ray":
+            records = run_ray(todo, store, args.address, args.workers, not args.no_progress)
+        else:
+            records = run_local(todo, store, args.workers, not args.no_progress)
+    except GridInterrupted as err:
+        store.write_tables()
+        logger.error("grid stopped by %s; in-flight runs recorded as interrupted; re-run the same command to "
+                     "resume", err)
+        return 128 + err.signum
     store.write_tables()
     failed = [r for r in records if r["status"] != "finished"]
     for r in failed:
@@ -130,8 +147,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from benchmarks.provenance import command_line
+
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.command_line = command_line(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:

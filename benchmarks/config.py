@@ -11,8 +11,6 @@ from pathlib import Path
 from typing import Any
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
-ALGORITHMS = ("emos", "pgmorl", "capql", "gpi-ls")
-LABELS = {"emos": "EMOS", "pgmorl": "PGMORL", "capql": "CAPQL", "gpi-ls": "GPI-LS"}
 SECTION_KEYS = ("train", "bench")
 
 
@@ -71,7 +69,9 @@ class AlgoSpec:
     @property
     def label(self) -> str:
         """Display name, e.g. ``EMOS`` or ``EMOS[intermediate]``."""
-        base = LABELS[self.algo]
+        from benchmarks.registry import label
+
+        base = label(self.algo)
         return base if not self.variant else f"{base}[{self.variant}]"
 
     @property
@@ -80,14 +80,32 @@ class AlgoSpec:
         return self.algo if not self.variant else f"{self.algo}@{self.variant}"
 
 
+def _section(cfg: dict, algo: str, preset: str | None, seen: tuple = ()) -> dict:
+    """``[algo]`` merged with its preset; a section with ``inherits = "OTHER"`` starts from OTHER's."""
+    own = copy.deepcopy(cfg.get(algo, {}))
+    parent = own.pop("inherits", None)
+    merged: dict = {}
+    if parent is not None:
+        if parent in seen or parent == algo:
+            raise ValueError(f"configs/algorithms.toml: [{algo}] inherits in a cycle ({' -> '.join(seen + (algo, parent))})")
+        merged = _section(cfg, parent, preset, seen + (algo,))
+    merged = _merge(merged, own)
+    if preset is not None:
+        merged = _merge(merged, cfg["presets"][preset].get(algo, {}))
+    return merged
+
+
 def resolve_algo(name: str, preset: str | None = None, overrides: dict | None = None,
                  config_dir: Path | None = None) -> AlgoSpec:
-    """Resolve ``emos``, ``pgmorl``, ``capql``, ``gpi-ls`` or ``BASE@VARIANT`` into an :class:`AlgoSpec`."""
+    """Resolve an algorithm name of :mod:`benchmarks.registry` or ``BASE@VARIANT`` into an :class:`AlgoSpec`."""
+    from benchmarks.registry import algorithm_names
+
     cfg = load_toml("algorithms", config_dir)
     variants = cfg.get("variants", {})
     base, _, variant = name.partition("@")
-    if base not in ALGORITHMS:
-        raise ValueError(f"unknown algorithm {name!r} in --algos; known: {list(ALGORITHMS)} "
+    known = algorithm_names()
+    if base not in known:
+        raise ValueError(f"unknown algorithm {name!r} in --algos; known: {known} "
                          f"(variants as BASE@NAME, NAME one of {sorted(variants)})")
     vparams: dict = {}
     if variant:
@@ -96,12 +114,9 @@ def resolve_algo(name: str, preset: str | None = None, overrides: dict | None = 
         vparams = dict(variants[variant])
         if vparams.pop("base", base) != base:
             raise ValueError(f"variant {variant!r} is defined for another base algorithm than {base!r}")
-    merged = copy.deepcopy(cfg.get(base, {}))
-    if preset is not None:
-        presets = cfg.get("presets", {})
-        if preset not in presets:
-            raise ValueError(f"unknown --preset {preset!r}; known: {sorted(presets)}")
-        merged = _merge(merged, presets[preset].get(base, {}))
+    if preset is not None and preset not in cfg.get("presets", {}):
+        raise ValueError(f"unknown --preset {preset!r}; known: {sorted(cfg.get('presets', {}))}")
+    merged = _section(cfg, base, preset)
     merged = _merge(merged, vparams)
     overrides = overrides or {}
     merged = _merge(merged, overrides.get(base, {}))

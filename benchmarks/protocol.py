@@ -10,6 +10,8 @@ from morl_baselines.common.pareto import filter_pareto_dominated
 from morl_baselines.common.performance_indicators import cardinality, expected_utility, hypervolume, igd, sparsity
 from morl_baselines.common.weights import equally_spaced_weights
 
+from benchmarks.counting import StepCount, StepCounter
+
 # act(obs, policy_index) -> actions: obs (N, obs_dim) raw observations of N running episodes,
 # policy_index (N,) which of the evaluated policies each row belongs to.
 BatchPolicy = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -27,16 +29,17 @@ def eval_weights(dim: int, n: int) -> np.ndarray:
 
 
 class EnvPool:
-    """Reusable evaluation envs of one id (creating MuJoCo envs is slow)."""
+    """Reusable evaluation envs of one id (creating MuJoCo envs is slow); ``count.steps`` counts their steps."""
 
     def __init__(self, make_env: Callable[[], object]):
         self.make_env = make_env
         self.envs: list = []
+        self.count = StepCount()
 
     def get(self, n: int) -> list:
         """``n`` envs (created on first need)."""
         while len(self.envs) < n:
-            self.envs.append(self.make_env())
+            self.envs.append(StepCounter(self.make_env(), self.count))
         return self.envs[:n]
 
     def close(self) -> None:
@@ -130,5 +133,26 @@ def network_policies(networks: Sequence, stats: Sequence) -> BatchPolicy:
             if out is None:
                 out = np.zeros((len(obs), a.shape[1]), dtype=np.float32)
             out[rows] = a
+        return out
+    return act
+
+
+def sac_policies(actors: Sequence) -> BatchPolicy:
+    """Batch policy of SAC actors (morl-baselines' MOSAC ``Actor``): policy p acts with the deterministic
+    action ``tanh(mean) * action_scale + action_bias`` of ``actors[p]`` (``Actor.get_action``'s third
+    output, computed without drawing from torch's random generator)."""
+    import torch as th
+
+    def act(obs: np.ndarray, index: np.ndarray) -> np.ndarray:
+        out = None
+        with th.no_grad():
+            for p in np.unique(index):
+                rows = index == p
+                actor = actors[p]
+                mean, _ = actor(th.as_tensor(obs[rows], dtype=th.float32))
+                a = (th.tanh(mean) * actor.action_scale + actor.action_bias).numpy()
+                if out is None:
+                    out = np.zeros((len(obs), a.shape[1]), dtype=np.float32)
+                out[rows] = a
         return out
     return act

@@ -17,6 +17,7 @@ import numpy as np
 from emos_plugin import persistence
 from benchmarks.config import AlgoSpec, EnvProtocol, config_hash
 from benchmarks.protocol import EnvPool, front_metrics, pareto_front, rollout
+from benchmarks.provenance import code_version
 
 logger = logging.getLogger(__name__)
 PACKAGES = ("emos-plugin", "morl-baselines", "mo-gymnasium", "gymnasium", "mujoco", "torch", "numpy", "wandb")
@@ -38,6 +39,9 @@ class RunTask:
     wandb_entity: str | None = None
     wandb_dir: str | None = None
     extra_tags: tuple = field(default_factory=tuple)
+    code: dict = field(default_factory=code_version)  # git commit / dirty state of the grid's code
+    command: str = ""  # the command line that made the grid
+    timeout_minutes: float | None = None  # the runner kills the run after this long (None: never)
 
     @property
     def budget_tag(self) -> str:
@@ -48,9 +52,10 @@ class RunTask:
 
     @property
     def run_id(self) -> str:
-        """Stable identity: env, algorithm, budget, seed and a hash of every setting that changes results."""
+        """Stable identity: env, algorithm, budget, seed, code version (commit, dirty diff) and a hash of
+        every setting that changes results; changed code never reuses an old result."""
         h = config_hash(asdict(self.algo), self.env.to_dict(), self.eval_every_steps, self.eval_every_seconds)
-        return f"{self.env.env_id}__{self.algo.key}__{self.budget_tag}__s{self.seed}__{h}"
+        return f"{self.env.env_id}__{self.algo.key}__{self.budget_tag}__s{self.seed}__{self.code['tag']}__{h}"
 
     def to_dict(self) -> dict:
         """Plain dict (JSON), with derived names."""
@@ -75,6 +80,14 @@ def _rss_mb() -> float:
         return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
+def _load() -> float:
+    """The machine's 1-minute load average (NaN where the OS has none)."""
+    try:
+        return float(os.getloadavg()[0])
+    except OSError:  # pragma: no cover - not on Linux/macOS
+        return float("nan")
+
+
 class Evaluator:
     """Budget clock + evaluation schedule. Training time excludes the time spent evaluating."""
 
@@ -88,6 +101,7 @@ class Evaluator:
         self.next_time = task.eval_every_seconds or None
         self.peak_rss_mb = _rss_mb()
         self.last_step = -1
+        self.loads = [_load()]
 
     def train_seconds(self) -> float:
         """Seconds spent training so far (evaluation excluded)."""
@@ -136,10 +150,11 @@ class Evaluator:
             rows.append({"run_id": self.task.run_id, "algo": self.task.algo.algo, "variant": self.task.algo.variant,
                          "label": self.task.algo.label, "env": env.env_id, "seed": self.task.seed,
                          "budget": self.task.budget_tag, "protocol": protocol, "global_step": int(step),
-                         "train_seconds": round(train_s, 3), "final": bool(final), "num_candidates": int(len(points)),
+                         "eval_steps": int(self.adapter.eval_steps()), "train_seconds": round(train_s, 3), "final": bool(final), "num_candidates": int(len(points)),
                          **metrics, "front": pareto_front(points).round(4).tolist()})
         self.eval_seconds += time.perf_counter() - start
         self.peak_rss_mb = max(self.peak_rss_mb, _rss_mb())
+        self.loads.append(_load())
         self.rows.extend(rows)
         self.last_step = step
         if self.wandb_run is not None:
@@ -184,11 +199,12 @@ def pin_threads() -> None:
 
 def run_one(task: RunTask) -> dict:
     """Run ``task``; always returns a record (status "finished" or "failed" with the error), never raises."""
-    from benchmarks.algorithms import make_adapter
+    from benchmarks.adapters import make_adapter
 
     pin_threads()
     started = time.time()
-    record = {"run_id": task.run_id, "task": task.to_dict(), "versions": package_versions(),
+    record = {"run_id": task.run_id, "task": task.to_dict(), "code": task.code, "command": task.command,
+              "versions": package_versions(),
               "host": platform.node(), "pid": os.getpid(), "started": started, "status": "running"}
     evaluator, run = None, None
     try:
@@ -203,7 +219,8 @@ def run_one(task: RunTask) -> dict:
         train_s = evaluator.train_seconds()
         step = adapter.global_step()
         final = evaluator.evaluate(step, final=True)
-        record.update(status="finished", global_step=step, train_seconds=train_s,
+        record.update(status="finished", global_step=step, train_steps=step, eval_steps=adapter.eval_steps(),
+                      benchmark_eval_steps=evaluator.pool.count.steps, train_seconds=train_s,
                       steps_per_second=step / train_s if train_s > 0 else float("nan"),
                       final={r["protocol"]: {k: r[k] for k in ("hypervolume", "eum", "sparsity", "cardinality",
                                                                 "front")} for r in final})
@@ -212,8 +229,10 @@ def run_one(task: RunTask) -> dict:
         logger.error("run %s failed: %s", task.run_id, record["error"])
     finally:
         if evaluator is not None:
+            loads = evaluator.loads + [_load()]
             record.update(evaluations=evaluator.rows, eval_seconds=evaluator.eval_seconds,
-                          peak_rss_mb=evaluator.peak_rss_mb)
+                          peak_rss_mb=evaluator.peak_rss_mb, load_1min_mean=float(np.mean(loads)),
+                          load_1min_max=float(np.max(loads)))
             evaluator.pool.close()
         else:
             record.update(evaluations=[], peak_rss_mb=_rss_mb())

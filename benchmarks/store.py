@@ -10,9 +10,10 @@ from pathlib import Path
 from typing import Iterable
 
 EVAL_COLUMNS = ("run_id", "algo", "variant", "label", "env", "seed", "budget", "protocol", "global_step",
-                "train_seconds", "final", "num_candidates", "hypervolume", "eum", "sparsity", "cardinality", "front")
-RUN_COLUMNS = ("run_id", "algo", "variant", "label", "env", "seed", "budget", "status", "error", "global_step",
-               "train_seconds", "eval_seconds", "total_seconds", "steps_per_second", "peak_rss_mb", "host")
+                "eval_steps", "train_seconds", "final", "num_candidates", "hypervolume", "eum", "sparsity", "cardinality", "front")
+RUN_COLUMNS = ("run_id", "algo", "variant", "label", "env", "seed", "budget", "commit", "dirty", "status", "error",
+               "global_step", "eval_steps", "train_seconds", "eval_seconds", "total_seconds", "steps_per_second",
+               "peak_rss_mb", "load_1min_mean", "load_1min_max", "host", "command")
 
 
 def atomic_write_text(path: Path, text: str) -> None:
@@ -63,7 +64,7 @@ class ResultsStore:
         return [json.loads(p.read_text()) for p in sorted(self.runs_dir.glob("*.json"))]
 
     def is_finished(self, run_id: str) -> bool:
-        """True when the run finished earlier (resume skips it; failed runs are retried)."""
+        """True when the run finished earlier (resume skips it; failed, timed-out and interrupted runs are retried)."""
         rec = self.load(run_id)
         return rec is not None and rec.get("status") == "finished"
 
@@ -83,7 +84,8 @@ class ResultsStore:
             runs.append({"run_id": rec["run_id"], "algo": algo.get("algo"), "variant": algo.get("variant"),
                          "label": task.get("label"), "env": task.get("env", {}).get("env_id"),
                          "seed": task.get("seed"), "budget": task.get("budget_tag"),
-                         **{k: rec.get(k) for k in RUN_COLUMNS[7:]}})
+                         "commit": (rec.get("code") or {}).get("commit"), "dirty": (rec.get("code") or {}).get("dirty"),
+                         **{k: rec.get(k) for k in RUN_COLUMNS[9:]}})
             if rec.get("status") == "finished":
                 evals.extend(rec.get("evaluations", []))
         atomic_write_text(self.root / "evaluations.csv", _csv_text(EVAL_COLUMNS, evals))

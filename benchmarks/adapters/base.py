@@ -1,0 +1,83 @@
+"""What every adapter shares: the adapter interface, budget stop, and env-step counting wrappers."""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import gymnasium as gym
+import mo_gymnasium as mo_gym
+import numpy as np
+
+from benchmarks.counting import StepCount, StepCounter, counted_makes  # noqa: F401  (re-exported)
+from benchmarks.protocol import BatchPolicy
+
+BIG_STEPS = 10**12  # "train forever" / "never evaluate": the budget hook stops the algorithm
+
+
+class BudgetReached(Exception):
+    """Raised inside an algorithm's training loop to stop it at the budget."""
+
+
+# hook(global_step) -> True when the budget is reached (it may evaluate first).
+Hook = Callable[[int], bool]
+
+
+class HookedEnv(StepCounter):
+    """Training env: counts steps, calls the budget hook after every step, seeds the first reset."""
+
+    def __init__(self, env: gym.Env, seed: int, count: StepCount | None = None):
+        super().__init__(env, count if count is not None else StepCount(), seed)
+        self.hook: Callable[[], None] | None = None
+        env.action_space.seed(seed)
+
+    def step(self, action):
+        """Step, count, then let the hook evaluate or stop training."""
+        out = super().step(action)
+        if self.hook is not None:
+            self.hook()
+        return out
+
+
+class Adapter:
+    """Builds one algorithm, trains it until the hook says stop, and lists its candidate policies.
+
+    Subclasses register with ``@benchmarks.registry.register(name, label)``; ``spec.params`` are the
+    algorithm's constructor arguments, ``spec.train`` its ``train()`` arguments, ``spec.bench`` the
+    adapter's own settings (configs/algorithms.toml).
+    """
+
+    name: str = ""
+    label: str = ""
+    #: protocol name -> how its front is obtained; "frozen-obs"/"conditioned"/"policies" are the benchmark's
+    protocols: tuple[str, ...] = ()
+
+    def __init__(self, spec, env, seed: int):
+        self.spec, self.env, self.seed = spec, env, seed
+        self.eval_count = StepCount()
+
+    def total_steps(self, steps: int | None, minutes: float | None) -> int:
+        """Step total handed to the algorithm (budget in steps, or an estimate for a wall-clock budget)."""
+        if steps is not None:
+            return int(steps)
+        return int(minutes * 60 * float(self.spec.bench.get("nominal_steps_per_second", 1000)))
+
+    def global_step(self) -> int:
+        """Training environment steps taken so far."""
+        raise NotImplementedError
+
+    def eval_steps(self) -> int:
+        """Environment steps of the algorithm's own evaluations so far (not the benchmark's)."""
+        return int(self.eval_count.steps)
+
+    def make_eval_env(self) -> gym.Env:
+        """A raw ``mo_gym.make`` env for the algorithm's own evaluations: steps counted, first reset seeded
+        with the run's seed + 1 (morl-baselines' launcher leaves it unseeded)."""
+        return StepCounter(mo_gym.make(self.env.env_id), self.eval_count, seed=self.seed + 1)
+
+    def train(self, total: int, hook: Hook) -> None:
+        """Train until ``hook`` returns True or the algorithm ends."""
+        raise NotImplementedError
+
+    def candidates(self) -> dict[str, tuple[BatchPolicy, int] | np.ndarray]:
+        """Per protocol: (batch policy, number of policies) to evaluate, or already-evaluated points."""
+        raise NotImplementedError

@@ -1,0 +1,64 @@
+"""EMOS (this package) as a benchmark algorithm."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from benchmarks.adapters.base import Adapter, Hook, counted_makes
+from benchmarks.protocol import network_policies
+from benchmarks.registry import register
+
+
+@register("emos", "EMOS")
+class EMOSAdapter(Adapter):
+    """EMOS from ``emos_plugin``; stops through its training callback.
+
+    Its own evaluations (``emos_plugin.evaluation.evaluate_networks``, frozen training statistics) are
+    the ones that feed its archive and selection; their env steps are counted.
+    """
+
+    protocols = ("frozen-obs",)
+
+    def __init__(self, spec, env, seed: int):
+        super().__init__(spec, env, seed)
+        self.agent = self.make_agent()
+
+    def make_agent(self):
+        """The EMOS instance (subclasses may build another EMOS-like class)."""
+        from emos_plugin import EMOS
+
+        return EMOS(self.env.env_id, seed=self.seed, gamma=self.env.gamma, log=False, progress_bar=False,
+                    **self.spec.params)
+
+    def total_steps(self, steps: int | None, minutes: float | None) -> int:
+        """At least the warm-up (EMOS refuses less); a step budget below it is an error."""
+        total = super().total_steps(steps, minutes)
+        need = self.agent.warmup_steps_needed()
+        if steps is not None and total < need:
+            raise ValueError(f"--steps {steps} is below EMOS's warm-up of {need} steps; use a smaller preset "
+                             f"(e.g. --preset laptop) or a larger budget")
+        return max(total, need)
+
+    def global_step(self) -> int:
+        """EMOS's global step."""
+        return int(self.agent.global_step)
+
+    def train(self, total: int, hook: Hook) -> None:
+        """EMOS.train with the hook as callback; its evaluation envs count their steps."""
+        from emos_plugin import evaluation
+
+        with counted_makes(evaluation, self.eval_count):
+            self.agent.train(total, ref_point=np.array(self.env.ref_point),
+                             num_eval_weights_for_eval=self.env.num_eum_weights,
+                             callback=lambda emos: bool(hook(int(emos.global_step))))
+
+    def candidates(self) -> dict:
+        """Archive policies (with the statistics they were archived with) and the current population."""
+        a = self.agent
+        nets = [p.network for p in a.archive.individuals] + [m.networks for m in a.agents]
+        stats = [p.obs_stats for p in a.archive.individuals] + self.member_stats()
+        return {"frozen-obs": (network_policies(nets, stats), len(nets))}
+
+    def member_stats(self) -> list:
+        """Frozen training statistics of every current member (EMOS shares one normalizer over its population)."""
+        return [self.agent.obs_stats()] * len(self.agent.agents)

@@ -1,0 +1,181 @@
+"""morl-baselines' PGMORL as benchmark algorithms: as its launcher runs it, and with frozen-statistics evaluation.
+
+- ``pgmorl``: ``origin`` = the protocol's reference point and a raw ``mo_gym.make`` eval env, as
+  morl-baselines' ``experiments/benchmark/launch_experiment.py`` builds it. Its own evaluation
+  (``MOPPO.policy_eval``) feeds raw observations to policies trained on normalized ones.
+- ``pgmorl-frozen``: the same, except that its own evaluation (the one that fills its archive,
+  performance buffer and prediction model) normalizes observations with the frozen training
+  statistics (``emos_plugin.evaluation``), as EMOS does.
+- ``pgmorl@origin0`` (a variant, configs/algorithms.toml): origin 0, the configuration of the
+  benchmark's first tables.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+from typing import Callable
+
+import numpy as np
+
+from benchmarks.adapters.base import Adapter, BudgetReached, Hook, counted_makes
+from benchmarks.protocol import network_policies
+from benchmarks.registry import register
+
+
+def _hooked_class():
+    from morl_baselines.multi_policy.pgmorl.pgmorl import PGMORL
+
+    from emos_plugin.evaluation import training_obs_stats
+
+    class HookedPGMORL(PGMORL):
+        """PGMORL whose per-iteration training loop asks the budget hook after every agent."""
+
+        budget_hook: Callable[[], None] | None = None
+
+        def _PGMORL__train_all_agents(self, iteration: int, max_iterations: int) -> None:
+            for agent in self.agents:
+                agent.global_step = self.global_step
+                agent.train(self.start_time, iteration, max_iterations)
+                self.global_step += self.steps_per_iteration * self.num_envs
+                if self.budget_hook is not None:
+                    self.budget_hook()
+
+        def _PGMORL__eval_all_agents(self, *args, **kwargs) -> None:
+            PGMORL._PGMORL__eval_all_agents(self, *args, **kwargs)
+            self.snapshot_archive_stats()
+
+        def snapshot_archive_stats(self, stats=None) -> None:
+            """Archived copies share the live training env (MOPPO.__deepcopy__), so the observation
+            statistics each copy was trained with are snapshotted when it enters the archive."""
+            for ind in self.archive.individuals:
+                if getattr(ind, "bench_obs_stats", None) is None:
+                    stats = stats or training_obs_stats(self.env)
+                    ind.bench_obs_stats = stats
+
+    return HookedPGMORL
+
+
+def _frozen_class():
+    from emos_plugin.evaluation import evaluate_networks, training_obs_stats
+
+    base = _hooked_class()
+
+    class FrozenPGMORL(base):
+        """PGMORL whose own evaluation uses the frozen training observation statistics.
+
+        Everything PGMORL does with an evaluation is kept (performance buffer, archive, prediction
+        model, ``evaluations_before_train``); only the returns come from
+        ``emos_plugin.evaluation.evaluate_networks`` with the pooled training statistics instead of
+        ``MOPPO.policy_eval`` on raw observations. Episodes: ``frozen_eval_episodes`` (PGMORL's
+        ``policy_eval`` default, 5); call k starts its episodes from ``seed + 10,000 * k``.
+        """
+
+        frozen_eval_episodes: int = 5
+        frozen_eval_deterministic: bool = True
+        frozen_eval_calls: int = 0
+
+        def _PGMORL__eval_all_agents(self, eval_env, evaluations_before_train, ref_point,
+                                     known_pareto_front=None, add_to_prediction: bool = True) -> None:
+            stats = training_obs_stats(self.env)
+            self.frozen_eval_calls += 1
+            seed = (self.seed or 0) + 10_000 * self.frozen_eval_calls
+            returns = evaluate_networks([a.networks for a in self.agents], self.env_id, stats,
+                                        self.frozen_eval_episodes, self.gamma, seed, self.frozen_eval_deterministic)
+            for i, agent in enumerate(self.agents):
+                value = returns[i].mean(axis=0)
+                self.population.add(agent, value)
+                self.archive.add(agent, value)
+                if add_to_prediction:
+                    self.predictor.add(agent.weights.detach().cpu().numpy(), evaluations_before_train[i], value)
+                evaluations_before_train[i] = value
+            self.snapshot_archive_stats(stats)
+
+    return FrozenPGMORL
+
+
+@register("pgmorl", "PGMORL")
+class PGMORLAdapter(Adapter):
+    """morl-baselines' PGMORL; the benchmark evaluates it with frozen training statistics and also
+    reports its own archive's evaluations (``raw-obs``: as morl-baselines logs them)."""
+
+    protocols = ("frozen-obs", "raw-obs")
+
+    def __init__(self, spec, env, seed: int):
+        super().__init__(spec, env, seed)
+        params = dict(spec.params)
+        origin = self.origin(params.pop("origin", None))
+        cls = self.agent_class()
+        with contextlib.redirect_stdout(io.StringIO()):
+            self.agent = cls(env.env_id, origin, seed=seed, gamma=env.gamma, log=False, **params)
+
+    def agent_class(self) -> type:
+        """The PGMORL class to build."""
+        return _hooked_class()
+
+    def origin(self, explicit) -> np.ndarray:
+        """PGMORL's ``origin``: an explicit ``origin`` parameter, else ``bench.origin``: "ref_point"
+        (morl-baselines' launcher) or "zeros" (PGMORL's example default of 0 for the benchmark's first tables)."""
+        if explicit is not None:
+            return np.array(explicit, dtype=np.float64)
+        mode = self.spec.bench.get("origin", "ref_point")
+        if mode == "ref_point":
+            return np.array(self.env.ref_point, dtype=np.float64)
+        if mode == "zeros":
+            return np.zeros(self.env.reward_dim)
+        raise ValueError(f"pgmorl bench.origin must be 'ref_point' or 'zeros'; got {mode!r}")
+
+    def total_steps(self, steps: int | None, minutes: float | None) -> int:
+        """One population iteration more than the budget: PGMORL rounds its iteration count down."""
+        a = self.agent
+        return super().total_steps(steps, minutes) + a.pop_size * a.num_envs * a.steps_per_iteration
+
+    def global_step(self) -> int:
+        """PGMORL's global step."""
+        return int(self.agent.global_step)
+
+    def train(self, total: int, hook: Hook) -> None:
+        """PGMORL.train (prints suppressed) until the hook raises :class:`BudgetReached`."""
+        from emos_plugin import evaluation
+
+        def check() -> None:
+            if hook(int(self.agent.global_step)):
+                raise BudgetReached
+        self.agent.budget_hook = check
+        eval_env = self.make_eval_env()
+        try:
+            with contextlib.redirect_stdout(io.StringIO()), counted_makes(evaluation, self.eval_count):
+                self.agent.train(total, eval_env, ref_point=np.array(self.env.ref_point),
+                                 num_eval_weights_for_eval=self.env.num_eum_weights)
+        except BudgetReached:
+            pass
+        finally:
+            eval_env.close()
+
+    def candidates(self) -> dict:
+        """Archive copies (each with its own snapshot of statistics) + current agents; PGMORL's own evaluations."""
+        from emos_plugin.evaluation import training_obs_stats
+
+        a = self.agent
+        archived = list(a.archive.individuals)
+        nets = [p.networks for p in archived] + [m.networks for m in a.agents]
+        current = training_obs_stats(a.env)
+        stats = [getattr(p, "bench_obs_stats", None) or current for p in archived] + [current] * len(a.agents)
+        out = {"frozen-obs": (network_policies(nets, stats), len(nets))}
+        if "raw-obs" in self.protocols:
+            out["raw-obs"] = np.array(a.archive.evaluations, dtype=np.float64).reshape(-1, self.env.reward_dim)
+        return out
+
+
+@register("pgmorl-frozen", "PGMORL-frozen")
+class FrozenPGMORLAdapter(PGMORLAdapter):
+    """PGMORL whose own evaluation uses frozen training statistics (see :func:`_frozen_class`)."""
+
+    protocols = ("frozen-obs",)
+
+    def agent_class(self) -> type:
+        """:class:`FrozenPGMORL` with the episodes / determinism of ``bench``."""
+        cls = _frozen_class()
+        cls.frozen_eval_episodes = int(self.spec.bench.get("eval_episodes", 5))
+        cls.frozen_eval_deterministic = bool(self.spec.bench.get("deterministic_eval", True))
+        return cls
