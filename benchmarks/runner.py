@@ -150,7 +150,7 @@ class Evaluator:
             rows.append({"run_id": self.task.run_id, "algo": self.task.algo.algo, "variant": self.task.algo.variant,
                          "label": self.task.algo.label, "env": env.env_id, "seed": self.task.seed,
                          "budget": self.task.budget_tag, "protocol": protocol, "global_step": int(step),
-                         "eval_steps": int(self.adapter.eval_steps()), "train_seconds": round(train_s, 3), "final": bool(final), "num_candidates": int(len(points)),
+                         "train_steps": int(self.adapter.train_steps()), "eval_steps": int(self.adapter.eval_steps()), "train_seconds": round(train_s, 3), "final": bool(final), "num_candidates": int(len(points)),
                          **metrics, "front": pareto_front(points).round(4).tolist()})
         self.eval_seconds += time.perf_counter() - start
         self.peak_rss_mb = max(self.peak_rss_mb, _rss_mb())
@@ -219,7 +219,8 @@ def run_one(task: RunTask) -> dict:
         train_s = evaluator.train_seconds()
         step = adapter.global_step()
         final = evaluator.evaluate(step, final=True)
-        record.update(status="finished", global_step=step, train_steps=step, eval_steps=adapter.eval_steps(),
+        record.update(status="finished", global_step=step, train_steps=adapter.train_steps(),
+                      eval_steps=adapter.eval_steps(),
                       benchmark_eval_steps=evaluator.pool.count.steps, train_seconds=train_s,
                       steps_per_second=step / train_s if train_s > 0 else float("nan"),
                       final={r["protocol"]: {k: r[k] for k in ("hypervolume", "eum", "sparsity", "cardinality",

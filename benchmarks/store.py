@@ -10,9 +10,9 @@ from pathlib import Path
 from typing import Iterable
 
 EVAL_COLUMNS = ("run_id", "algo", "variant", "label", "env", "seed", "budget", "protocol", "global_step",
-                "eval_steps", "train_seconds", "final", "num_candidates", "hypervolume", "eum", "sparsity", "cardinality", "front")
+                "train_steps", "eval_steps", "train_seconds", "final", "num_candidates", "hypervolume", "eum", "sparsity", "cardinality", "front")
 RUN_COLUMNS = ("run_id", "algo", "variant", "label", "env", "seed", "budget", "commit", "dirty", "status", "error",
-               "global_step", "eval_steps", "train_seconds", "eval_seconds", "total_seconds", "steps_per_second",
+               "global_step", "train_steps", "eval_steps", "train_seconds", "eval_seconds", "total_seconds", "steps_per_second",
                "peak_rss_mb", "load_1min_mean", "load_1min_max", "host", "command")
 
 

@@ -74,7 +74,8 @@ def test_rollout_discounted_returns_and_seeds():
     np.testing.assert_allclose(returns[2, :, 0], [2 * disc] * 2)
     np.testing.assert_allclose(returns[:, :, 1], 2 * disc)
     # episode e of every policy starts from seed + e
-    assert [env.resets[-1] for env in pool.envs] == [10, 11, 10, 11, 10, 11]
+    assert [env.unwrapped.resets[-1] for env in pool.envs] == [10, 11, 10, 11, 10, 11]
+    assert pool.count.steps == 3 * 2 * 3  # every step of every pooled env is counted
 
 
 def test_conditioned_policy_uses_each_rows_weight():

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Callable
+import contextlib
+from typing import Callable, Iterator
 
 import gymnasium as gym
 import mo_gymnasium as mo_gym
@@ -53,6 +54,7 @@ class Adapter:
 
     def __init__(self, spec, env, seed: int):
         self.spec, self.env, self.seed = spec, env, seed
+        self.train_count = StepCount()
         self.eval_count = StepCount()
 
     def total_steps(self, steps: int | None, minutes: float | None) -> int:
@@ -62,8 +64,12 @@ class Adapter:
         return int(minutes * 60 * float(self.spec.bench.get("nominal_steps_per_second", 1000)))
 
     def global_step(self) -> int:
-        """Training environment steps taken so far."""
+        """The algorithm's own step counter (what its budget is checked against)."""
         raise NotImplementedError
+
+    def train_steps(self) -> int:
+        """Real steps of the training envs so far (vector envs' autoreset calls are no steps)."""
+        return int(self.train_count.steps)
 
     def eval_steps(self) -> int:
         """Environment steps of the algorithm's own evaluations so far (not the benchmark's)."""
@@ -81,3 +87,13 @@ class Adapter:
     def candidates(self) -> dict[str, tuple[BatchPolicy, int] | np.ndarray]:
         """Per protocol: (batch policy, number of policies) to evaluate, or already-evaluated points."""
         raise NotImplementedError
+
+
+@contextlib.contextmanager
+def counted_moppo_envs(count: StepCount) -> Iterator[None]:
+    """While active, the envs of morl-baselines' MOPPO ``make_env`` (PGMORL's and EMOS's training
+    envs) count their steps into ``count``."""
+    from morl_baselines.single_policy.ser import mo_ppo
+
+    with counted_makes(mo_ppo, count):
+        yield

@@ -19,7 +19,7 @@ class HookedTrainingAdapter(Adapter):
 
     def make_train_env(self) -> HookedEnv:
         """The training env: counted, hooked, first reset seeded with the run's seed."""
-        self.train_env = HookedEnv(mo_gym.make(self.env.env_id), self.seed)
+        self.train_env = HookedEnv(mo_gym.make(self.env.env_id), self.seed, self.train_count)
         return self.train_env
 
     def global_step(self) -> int:

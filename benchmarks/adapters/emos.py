@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from benchmarks.adapters.base import Adapter, Hook, counted_makes
+from benchmarks.adapters.base import Adapter, Hook, counted_makes, counted_moppo_envs
 from benchmarks.protocol import network_policies
 from benchmarks.registry import register
 
@@ -13,15 +13,17 @@ from benchmarks.registry import register
 class EMOSAdapter(Adapter):
     """EMOS from ``emos_plugin``; stops through its training callback.
 
-    Its own evaluations (``emos_plugin.evaluation.evaluate_networks``, frozen training statistics) are
-    the ones that feed its archive and selection; their env steps are counted.
+    Its training envs (morl-baselines' MOPPO ``make_env``) and its own evaluations
+    (``emos_plugin.evaluation.evaluate_networks``, frozen training statistics: they feed its archive
+    and selection) count their env steps.
     """
 
     protocols = ("frozen-obs",)
 
     def __init__(self, spec, env, seed: int):
         super().__init__(spec, env, seed)
-        self.agent = self.make_agent()
+        with counted_moppo_envs(self.train_count):
+            self.agent = self.make_agent()
 
     def make_agent(self):
         """The EMOS instance (subclasses may build another EMOS-like class)."""
@@ -40,14 +42,14 @@ class EMOSAdapter(Adapter):
         return max(total, need)
 
     def global_step(self) -> int:
-        """EMOS's global step."""
+        """EMOS's global step (vector-env steps, autoreset calls included)."""
         return int(self.agent.global_step)
 
     def train(self, total: int, hook: Hook) -> None:
         """EMOS.train with the hook as callback; its evaluation envs count their steps."""
         from emos_plugin import evaluation
 
-        with counted_makes(evaluation, self.eval_count):
+        with counted_makes(evaluation, self.eval_count), counted_moppo_envs(self.train_count):
             self.agent.train(total, ref_point=np.array(self.env.ref_point),
                              num_eval_weights_for_eval=self.env.num_eum_weights,
                              callback=lambda emos: bool(hook(int(emos.global_step))))

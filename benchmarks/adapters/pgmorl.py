@@ -18,7 +18,7 @@ from typing import Callable
 
 import numpy as np
 
-from benchmarks.adapters.base import Adapter, BudgetReached, Hook, counted_makes
+from benchmarks.adapters.base import Adapter, BudgetReached, Hook, counted_makes, counted_moppo_envs
 from benchmarks.protocol import network_policies
 from benchmarks.registry import register
 
@@ -106,7 +106,7 @@ class PGMORLAdapter(Adapter):
         params = dict(spec.params)
         origin = self.origin(params.pop("origin", None))
         cls = self.agent_class()
-        with contextlib.redirect_stdout(io.StringIO()):
+        with contextlib.redirect_stdout(io.StringIO()), counted_moppo_envs(self.train_count):
             self.agent = cls(env.env_id, origin, seed=seed, gamma=env.gamma, log=False, **params)
 
     def agent_class(self) -> type:
@@ -131,7 +131,7 @@ class PGMORLAdapter(Adapter):
         return super().total_steps(steps, minutes) + a.pop_size * a.num_envs * a.steps_per_iteration
 
     def global_step(self) -> int:
-        """PGMORL's global step."""
+        """PGMORL's global step (vector-env steps, autoreset calls included)."""
         return int(self.agent.global_step)
 
     def train(self, total: int, hook: Hook) -> None:
