@@ -90,24 +90,28 @@ def _kill(slot: _Slot) -> None:
     slot.conn.close()
 
 
+def _crashed(slot: _Slot) -> dict:
+    slot.proc.join(30)
+    code = slot.proc.exitcode
+    how = f"killed by signal {signal.Signals(-code).name}" if code is not None and code < 0 else f"exit code {code}"
+    _kill(slot)
+    return _stopped(slot.task, "failed", f"worker crashed: {how}", slot.started)
+
+
 def _collect(slot: _Slot, timeout_s: float | None) -> dict | None:
     """The slot's record when its run ended (finished, crashed or past its timeout), else None."""
-    if slot.conn.poll():
+    if slot.conn.poll():  # a record, or end-of-file when the worker died
         try:
             rec = slot.conn.recv()
-        except (EOFError, OSError) as err:
-            rec = _stopped(slot.task, "failed", f"worker crashed while sending its record: {err!r}", slot.started)
+        except (EOFError, OSError):
+            return _crashed(slot)
         slot.proc.join(30)
         _kill(slot)
         return rec
     if not slot.proc.is_alive():
-        slot.proc.join()
         if slot.conn.poll():  # it sent its record and exited between the two checks
             return _collect(slot, timeout_s)
-        code = slot.proc.exitcode
-        how = f"killed by signal {signal.Signals(-code).name}" if code is not None and code < 0 else f"exit code {code}"
-        slot.conn.close()
-        return _stopped(slot.task, "failed", f"worker crashed: {how}", slot.started)
+        return _crashed(slot)
     if timeout_s is not None and time.time() - slot.started > timeout_s:
         _kill(slot)
         return _stopped(slot.task, "timeout", f"killed after the run timeout of {timeout_s / 60:g} minutes",

@@ -1,0 +1,21 @@
+"""Worker bodies for the runner lifecycle tests (importable by spawned worker processes)."""
+
+import os
+import signal
+import time
+
+from benchmarks.runner import run_one
+
+
+def crash_on_seed_1(task):
+    """Seed 1 dies by SIGSEGV, other seeds run normally."""
+    if task.seed == 1:
+        os.kill(os.getpid(), signal.SIGSEGV)
+    return run_one(task)
+
+
+def hang_on_seed_1(task):
+    """Seed 1 never ends, other seeds run normally."""
+    while task.seed == 1:
+        time.sleep(1)
+    return run_one(task)

@@ -1,0 +1,146 @@
+"""The runner's lifecycle: crashed and hung workers fail only their run; workers die with the runner;
+SIGTERM records in-flight runs as interrupted; a killed grid resumes and loses only the runs in flight."""
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import psutil
+
+from benchmarks.backends import run_local
+from benchmarks.store import ResultsStore
+
+import lifecycle_targets
+from benchmark_helpers import task
+
+ROOT = Path(__file__).resolve().parents[1]
+GRID = ["--algos", "capql", "--envs", "mo-hopper-2d-v4", "--preset", "tiny", "--protocol", "num_episodes=1",
+        "--protocol", "num_conditioned_weights=3", "--protocol", "num_eum_weights=5", "--wandb-mode", "disabled",
+        "--no-progress", "--workers", "1"]
+
+
+def _runner(out: Path, *extra: str) -> subprocess.Popen:
+    env = dict(os.environ, WANDB_MODE="disabled", OMP_NUM_THREADS="1")
+    return subprocess.Popen([sys.executable, "-m", "benchmarks", "run", "--out", str(out), *GRID, *extra],
+                            cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+
+def _workers_of(proc: subprocess.Popen, timeout: float = 120.0) -> list:
+    """The runner's worker processes, once one has started its run."""
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        kids = []
+        for p in psutil.Process(proc.pid).children(recursive=True):
+            try:
+                if "spawn_main" in " ".join(p.cmdline()):
+                    kids.append(p)
+            except psutil.NoSuchProcess:  # e.g. a short-lived helper that already ended
+                pass
+        if kids:
+            return _remember(proc, kids)
+        time.sleep(0.2)
+    raise AssertionError("no worker started")
+
+
+def _remember(proc: subprocess.Popen, kids: list) -> list:
+    proc._workers = kids
+    return kids
+
+
+def _gone(procs: list, timeout: float = 15.0) -> bool:
+    _, alive = psutil.wait_procs(procs, timeout=timeout)
+    return not [p for p in alive if p.status() != psutil.STATUS_ZOMBIE]
+
+
+def _cleanup(proc: subprocess.Popen) -> None:
+    """Kill whatever the test's runner left (only when the test already failed)."""
+    try:
+        kids = psutil.Process(proc.pid).children(recursive=True)
+    except psutil.NoSuchProcess:
+        kids = []
+    for p in kids + getattr(proc, "_workers", []):
+        try:
+            p.kill()
+        except psutil.NoSuchProcess:
+            pass
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+
+
+def _tiny(seed: int, **kw):
+    return dataclasses.replace(task("capql", steps=200, every=100, seed=seed), **kw)
+
+
+def test_a_worker_killed_by_a_signal_fails_only_its_run(tmp_path):
+    store = ResultsStore(tmp_path)
+    records = run_local([_tiny(0), _tiny(1), _tiny(2)], store, workers=2, progress=False,
+                        target=lifecycle_targets.crash_on_seed_1)
+    status = {r["task"]["seed"]: r["status"] for r in records}
+    assert status == {0: "finished", 1: "failed", 2: "finished"}
+    crashed = next(r for r in records if r["task"]["seed"] == 1)
+    assert "killed by signal SIGSEGV" in crashed["error"]
+    assert len(store.records()) == 3
+
+
+def test_a_run_past_its_timeout_is_killed_and_recorded(tmp_path):
+    store = ResultsStore(tmp_path)
+    t0 = time.time()
+    records = run_local([_tiny(1, timeout_minutes=0.4), _tiny(0, timeout_minutes=0.4)], store, workers=2,
+                        progress=False, target=lifecycle_targets.hang_on_seed_1)
+    assert time.time() - t0 < 0.4 * 60 + 20
+    status = {r["task"]["seed"]: r["status"] for r in records}
+    assert status == {0: "finished", 1: "timeout"}
+    assert "run timeout of 0.4 minutes" in next(r for r in records if r["status"] == "timeout")["error"]
+
+
+def test_kill_9_of_the_runner_leaves_no_orphan_and_the_rerun_resumes(tmp_path):
+    out = tmp_path / "grid"
+    grid = ("--seeds", "0", "1", "--steps", "150")
+    first = _runner(out, *grid)
+    try:
+        deadline = time.time() + 180
+        while not ResultsStore(out).records() and time.time() < deadline:  # seed 0 finishes first
+            time.sleep(0.1)
+        workers = _workers_of(first)  # seed 1's worker, in flight
+        first.kill()  # SIGKILL: the runner cannot clean up
+        first.wait()
+        assert _gone(workers), "a worker outlived the runner"
+    finally:
+        _cleanup(first)
+    (done,) = ResultsStore(out).records()  # the in-flight run is lost, nothing else
+    assert done["status"] == "finished" and done["task"]["seed"] == 0
+    second = _runner(out, *grid)
+    try:
+        kids = _workers_of(second)
+        assert second.wait(timeout=300) == 0, second.stderr.read().decode()[-3000:]
+        assert _gone(kids, timeout=5)
+    finally:
+        _cleanup(second)
+    assert "2 runs in the grid, 1 already finished, 1 to run" in second.stderr.read().decode()
+    recs = {r["task"]["seed"]: r for r in ResultsStore(out).records()}
+    assert sorted(recs) == [0, 1] and all(r["status"] == "finished" for r in recs.values())
+    assert recs[0]["started"] == done["started"]  # kept, not re-run
+    assert recs[1]["command"].endswith("--seeds 0 1 --steps 150")
+
+
+def test_sigterm_records_in_flight_runs_as_interrupted_and_resume_reruns_them(tmp_path):
+    out = tmp_path / "grid"
+    proc = _runner(out, "--seeds", "0", "--steps", "100000")
+    try:
+        workers = _workers_of(proc)
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=60) == 128 + signal.SIGTERM
+        assert _gone(workers, timeout=5)
+    finally:
+        _cleanup(proc)
+    (rec,) = ResultsStore(out).records()
+    assert rec["status"] == "interrupted" and "SIGTERM" in rec["error"]
+    assert not ResultsStore(out).is_finished(rec["run_id"])  # a re-run runs it again
+    assert json.loads((out / "runs" / f"{rec['run_id']}.json").read_text())["command"].endswith("--steps 100000")
