@@ -65,6 +65,9 @@ def add_report_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("dir", help="results folder of `run`")
     p.add_argument("--out", default=None, help="report folder (default: DIR/report)")
     p.add_argument("--thesis-curves", default=None, help="folder of the thesis's curves (default: shared reference)")
+    p.add_argument("--igd-reference", default=None, metavar="JSON",
+                   help="fixed IGD reference fronts {env: [[...], ...]} (e.g. another report's igd_reference.json); "
+                        "default: the union of the final fronts of every run at each env's largest budget")
     p.set_defaults(func=cmd_report)
 
 
@@ -132,7 +135,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_report(args: argparse.Namespace) -> int:
     from benchmarks.report import build_report
 
-    out = build_report(args.dir, args.out, args.thesis_curves)
+    out = build_report(args.dir, args.out, args.thesis_curves, args.igd_reference)
     logger.info("report written to %s", out)
     return 0
 

@@ -137,6 +137,7 @@ class EnvProtocol:
     num_episodes: int = 5
     num_eum_weights: int = 50
     num_conditioned_weights: int = 100
+    num_conditioned_weights_intermediate: int | None = None  # fewer weights at non-final points (None: the same)
     eval_seed: int = 1000
     thesis_curves: str | None = None
 
@@ -162,7 +163,8 @@ def env_reward_dim(env_id: str) -> int:
         env.close()
 
 
-PROTOCOL_KEYS = ("gamma", "num_episodes", "num_eum_weights", "num_conditioned_weights", "eval_seed")
+PROTOCOL_KEYS = ("gamma", "num_episodes", "num_eum_weights", "num_conditioned_weights",
+                 "num_conditioned_weights_intermediate", "eval_seed")
 
 
 def parse_protocol(items: list[str] | None) -> dict:

@@ -12,38 +12,13 @@ import numpy as np
 from benchmarks.config import load_toml
 from benchmarks.protocol import igd_to, pareto_front
 from benchmarks.store import ResultsStore, atomic_write_text
+from benchmarks.tables import candidates_note, curve_label, paired_table, runs_table, summary_table, t_critical
 
 logger = logging.getLogger(__name__)
 THESIS_DIR = Path(__file__).resolve().parents[2] / "shared" / "reference" / "thesis-curves"
 CURVE_METRICS = {"hypervolume": ("HV", "hypervolume"), "eum": ("EUM", "EUM"), "sparsity": ("sparsity", "sparsity")}
-TABLE_METRICS = ("hypervolume", "eum", "sparsity", "cardinality", "igd")
 THESIS_ALGOS = {"EMOS": "emos", "PGMORL": "pgmorl", "CAPQL": "capql"}
 THESIS_COLUMN = {"hypervolume": "eval/hypervolume", "eum": "eval/eum", "sparsity": "eval/sparsity"}
-BASELINES = ("CAPQL", "GPI-LS", "PGMORL")
-
-
-def curve_label(label: str, protocol: str) -> str:
-    """Legend name: the algorithm, marked when evaluated as morl-baselines does (raw observations)."""
-    return f"{label} (raw obs, morl-baselines eval)" if protocol == "raw-obs" else label
-
-
-def t_critical(n: int) -> float:
-    """Two-sided 95% Student-t quantile for n samples (n-1 degrees of freedom)."""
-    if n < 2:
-        return float("nan")
-    from scipy import stats
-
-    return float(stats.t.ppf(0.975, n - 1))
-
-
-def mean_ci(values) -> tuple[float, float, int]:
-    """Mean, half-width of the 95% confidence interval (Student t), and count of the finite values."""
-    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], dtype=float)
-    if v.size == 0:
-        return float("nan"), float("nan"), 0
-    if v.size == 1:
-        return float(v[0]), float("nan"), 1
-    return float(v.mean()), float(t_critical(v.size) * v.std(ddof=1) / np.sqrt(v.size)), int(v.size)
 
 
 def band(curves: list[tuple[np.ndarray, np.ndarray]], num: int = 60) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -95,18 +70,47 @@ def _load(dir_: Path):
     runs = pd.DataFrame([{"run_id": r["run_id"], "label": r["task"]["label"], "env": r["task"]["env"]["env_id"],
                           "seed": r["task"]["seed"], "budget": r["task"]["budget_tag"],
                           "steps_per_second": r.get("steps_per_second"), "global_step": r.get("global_step"),
-                          "train_seconds": r.get("train_seconds"), "peak_rss_mb": r.get("peak_rss_mb")}
+                          "train_steps": r.get("train_steps", r.get("global_step")), "eval_steps": r.get("eval_steps"),
+                          "train_seconds": r.get("train_seconds"), "peak_rss_mb": r.get("peak_rss_mb"),
+                          "load_1min_mean": r.get("load_1min_mean", float("nan")),
+                          "commit": (r.get("code") or {}).get("commit"), "dirty": (r.get("code") or {}).get("dirty")}
                          for r in records])
     return records, ev, runs
 
 
-def add_igd(ev):
-    """IGD of every evaluated front to the union front of all final fronts of its env (all runs, all algorithms)."""
+def _budget_key(budget: str) -> tuple:
+    """Order budgets: step budgets after minute budgets, each by size (the largest budget sorts last)."""
+    m = re.fullmatch(r"(steps|min)([0-9.]+)", budget)
+    return (m.group(1) == "steps", float(m.group(2))) if m else (False, 0.0)
+
+
+def igd_references(ev, given: dict | None = None) -> dict:
+    """Per env: the fixed IGD reference front and where it comes from.
+
+    ``given`` (``--igd-reference FILE``: ``{env: [[...], ...]}``) wins; otherwise the non-dominated
+    union of the final fronts of every run of every algorithm at the env's largest budget (step
+    budgets before minute budgets) in this results folder.
+    """
+    out = {}
+    for env, g in ev.groupby("env"):
+        if given and env in given:
+            out[env] = {"front": pareto_front(np.asarray(given[env], dtype=float)), "source": "--igd-reference file"}
+            continue
+        budget = max(g["budget"].unique(), key=_budget_key)
+        finals = [np.asarray(f, dtype=float) for f in g[g["final"] & (g["budget"] == budget)]["front"] if len(f)]
+        front = pareto_front(np.vstack(finals)) if finals else np.zeros((0, 0))
+        n = g[g["final"] & (g["budget"] == budget)]["run_id"].nunique()
+        out[env] = {"front": front, "source": f"union of the final fronts of all {n} runs at budget {budget}"}
+    return out
+
+
+def add_igd(ev, references: dict | None = None):
+    """IGD of every evaluated front to its env's reference front (:func:`igd_references` by default)."""
+    references = references or igd_references(ev)
     ev = ev.copy()
     ev["igd"] = np.nan
     for env, g in ev.groupby("env"):
-        finals = [np.asarray(f, dtype=float) for f in g[g["final"]]["front"] if len(f)]
-        union = pareto_front(np.vstack(finals)) if finals else np.zeros((0, 0))
+        union = references[env]["front"]
         ev.loc[g.index, "igd"] = [igd_to(union, np.asarray(f, dtype=float)) for f in g["front"]]
     return ev
 
@@ -189,68 +193,10 @@ def plot_best_fronts(ev, env: str, budget: str, path: Path) -> Path:
     return plot_fronts(fronts, path, title=f"{env}, {budget}: best-EUM front per algorithm")
 
 
-def _fmt(mean: float, half: float, digits: int) -> str:
-    if not np.isfinite(mean):
-        return "n/a"
-    if not np.isfinite(half):
-        return f"{mean:,.{digits}f}"
-    return f"{mean:,.{digits}f} ± {half:,.{digits}f}"
-
-
-def _ratio(a: float, b: float) -> str:
-    if not (np.isfinite(a) and np.isfinite(b)) or b <= 0 or a < 0:
-        return "n/a"
-    return f"{a / b:.2f}"
-
-
-def summary_tables(ev, runs, budget: str) -> str:
-    """Markdown: final metrics (mean ± 95% CI over seeds), steps/s, and EMOS / baseline ratios for one budget."""
-    g = ev[(ev["budget"] == budget) & ev["final"]]
-    digits = {"hypervolume": 0, "eum": 1, "sparsity": 1, "cardinality": 1, "igd": 2}
-    lines = [f"#### Budget `{budget}` (final evaluation of each run)", "",
-             "| env | algorithm | seeds | env steps | train min | steps/s | " + " | ".join(TABLE_METRICS) + " |",
-             "|---|---|---|---|---|---|" + "---|" * len(TABLE_METRICS)]
-    means: dict = {}
-    for (env, lab, proto), rows in g.groupby(["env", "label", "protocol"]):
-        name = curve_label(lab, proto)
-        r = runs[runs["run_id"].isin(rows["run_id"])]
-        steps, _, n = mean_ci(r["global_step"])
-        sps, sps_h, _ = mean_ci(r["steps_per_second"])
-        train_min = mean_ci(r["train_seconds"] / 60.0)[0]
-        cells = []
-        for m in TABLE_METRICS:
-            mu, h, _ = mean_ci(rows[m])
-            means[(env, name, m)] = mu
-            cells.append(_fmt(mu, h, digits[m]))
-        lines.append(f"| {env} | {name} | {n} | {steps:,.0f} | {train_min:.1f} | {_fmt(sps, sps_h, 1)} | "
-                     + " | ".join(cells) + " |")
-    lines += ["", "Ratios of means, EMOS / baseline (HV and EUM: > 1 means EMOS is better; IGD: < 1 means EMOS "
-              "is better; n/a when a value is negative or missing):", "",
-              "| env | metric | " + " | ".join(f"EMOS/{b}" for b in BASELINES) + " |",
-              "|---|---|" + "---|" * len(BASELINES)]
-    for env in sorted(g["env"].unique()):
-        for m in ("hypervolume", "eum", "igd"):
-            cells = [_ratio(means.get((env, "EMOS", m), np.nan), means.get((env, b, m), np.nan)) for b in BASELINES]
-            lines.append(f"| {env} | {m} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def runs_table(ev, runs, budget: str) -> str:
-    """Markdown: one row per run (final evaluation), so per-seed differences stay visible."""
-    g = ev[(ev["budget"] == budget) & ev["final"]].merge(
-        runs[["run_id", "steps_per_second", "train_seconds", "peak_rss_mb"]], on="run_id", suffixes=("", "_run"))
-    lines = [f"#### Budget `{budget}`: every run", "",
-             "| env | algorithm | seed | env steps | train min | steps/s | peak RSS MB | hypervolume | eum | cardinality |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
-    for _, r in g.sort_values(["env", "label", "protocol", "seed"]).iterrows():
-        lines.append(f"| {r['env']} | {curve_label(r['label'], r['protocol'])} | {r['seed']} | {r['global_step']:,} | "
-                     f"{r['train_seconds_run'] / 60:.1f} | {r['steps_per_second']:.1f} | {r['peak_rss_mb']:.0f} | "
-                     f"{r['hypervolume']:,.0f} | {r['eum']:.1f} | {r['cardinality']} |")
-    return "\n".join(lines) + "\n"
-
-
-def build_report(dir_: str | Path, out: str | Path | None = None, thesis_dir: str | Path | None = None) -> Path:
-    """Write ``report.md``, ``curves_*.png``, ``front_*.png`` and ``evaluations_igd.csv`` into ``out``."""
+def build_report(dir_: str | Path, out: str | Path | None = None, thesis_dir: str | Path | None = None,
+                 igd_reference: str | Path | None = None) -> Path:
+    """Write ``report.md``, ``curves_*.png``, ``front_*.png``, ``evaluations_igd.csv`` and the IGD reference
+    fronts ``igd_reference.json`` into ``out``."""
     dir_ = Path(dir_)
     if not (dir_ / "runs").is_dir():
         raise ValueError(f"DIR {dir_} is not a results folder (no runs/ inside)")
@@ -260,17 +206,22 @@ def build_report(dir_: str | Path, out: str | Path | None = None, thesis_dir: st
     thesis = thesis if thesis.is_dir() else None
     env_cfg = load_toml("envs").get("envs", {})
     records, ev, runs = _load(dir_)
-    ev = add_igd(ev)
-    parts = ["# Benchmark report", "", f"Results folder: `{dir_}`; {len(records)} finished runs.", ""]
+    given = json.loads(Path(igd_reference).read_text()) if igd_reference is not None else None
+    refs = igd_references(ev, given)
+    ev = add_igd(ev, refs)
+    parts = ["# Benchmark report", "", f"Results folder: `{dir_}`; {len(records)} finished runs.", "",
+             "IGD reference fronts (fixed for this report, written to `igd_reference.json`): "
+             + "; ".join(f"{env}: {r['source']} ({len(r['front'])} points)" for env, r in sorted(refs.items())) + ".", ""]
     for budget in sorted(ev["budget"].unique()):
         for env in sorted(ev[ev["budget"] == budget]["env"].unique()):
             tag = f"{env}_{budget}"
             c = plot_curves(ev, env, budget, out / f"curves_{tag}.png", thesis, env_cfg.get(env, {}).get("thesis_curves"))
             f = plot_best_fronts(ev, env, budget, out / f"front_{tag}.png")
             parts += [f"### {env}, {budget}", "", f"![curves]({c.name})", "", f"![fronts]({f.name})", ""]
-        parts.append(summary_tables(ev, runs, budget))
-        parts.append(runs_table(ev, runs, budget))
+        parts += [candidates_note(ev, budget), summary_table(ev, runs, budget), paired_table(ev, budget),
+                  runs_table(ev, runs, budget)]
     csv = ev.assign(front=[json.dumps(f) for f in ev["front"]]).to_csv(index=False)
     atomic_write_text(out / "evaluations_igd.csv", csv)
+    atomic_write_text(out / "igd_reference.json", json.dumps({env: r["front"].tolist() for env, r in refs.items()}))
     atomic_write_text(out / "report.md", "\n".join(parts))
     return out

@@ -131,15 +131,17 @@ class Evaluator:
 
     def evaluate(self, step: int, final: bool = False) -> list[dict]:
         """Evaluate the adapter's candidates under every protocol; appends (and returns) one row per protocol."""
-        if step == self.last_step:  # nothing trained since the last point: reuse it
-            last = [r for r in self.rows if r["global_step"] == step]
-            for r in last:
-                r["final"] = r["final"] or final
-            return last
+        if step == self.last_step:  # nothing trained since the last point: reuse it, unless the final
+            last = [r for r in self.rows if r["global_step"] == step]  # point evaluates other candidates
+            if not (final and self.adapter.final_candidates_differ()):
+                for r in last:
+                    r["final"] = r["final"] or final
+                return last
+            self.rows = [r for r in self.rows if r["global_step"] != step]
         start = time.perf_counter()
         train_s = self.train_seconds()
         env, rows = self.task.env, []
-        for protocol, cand in self.adapter.candidates().items():
+        for protocol, cand in self.adapter.candidates(final=final).items():
             if isinstance(cand, tuple):
                 act, n = cand
                 returns = rollout(act, n, self.pool, env.num_episodes, env.gamma, env.eval_seed)

@@ -135,3 +135,12 @@ def test_pgmorl_origin_is_the_reference_point_and_origin0_is_kept(traced):
         adapter = benchmarks.adapters.make_adapter(task(name).algo, task(name).env, 0)
         np.testing.assert_array_equal(adapter.agent.population.origin, -origin)  # PerformanceBuffer stores -origin
     assert "raw-obs" in benchmarks.adapters.make_adapter(task("pgmorl").algo, task("pgmorl").env, 0).protocols
+
+
+def test_conditioned_fronts_use_fewer_weights_only_at_intermediate_points():
+    from benchmark_helpers import tiny_env
+
+    rec = run_one(task("capql", steps=STEPS, env=tiny_env(num_conditioned_weights_intermediate=3)))
+    assert rec["status"] == "finished", rec.get("traceback")
+    counts = {e["final"]: {e["num_candidates"]} for e in rec["evaluations"]}
+    assert counts == {False: {3}, True: {6}}

@@ -6,7 +6,8 @@ import pytest
 
 from benchmarks.protocol import (EnvPool, conditioned_policy, eval_weights, front_metrics, igd_to, network_policies,
                                  pareto_front, rollout)
-from benchmarks.report import band, mean_ci
+from benchmarks.report import band
+from benchmarks.tables import mean_ci
 
 
 class ToyMOEnv(gym.Env):

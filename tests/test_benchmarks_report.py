@@ -34,6 +34,8 @@ def test_report_from_a_small_results_dir(tmp_path):
         store.save(_record("emos", "EMOS", seed, "frozen-obs",
                            {1000: [[0, 0]], 2000: [[100 + shift, 0], [0, 100 + shift]]}, 2000.0))
         store.save(_record("capql", "CAPQL", seed, "conditioned", {500: [[0, 0]], 900: [[40, 0]]}, 100.0))
+        size = 105.0 if seed == 0 else 95.0  # HV 31,000 and 29,000: a paired ratio that crosses 1
+        store.save(_record("gpi-ls", "GPI-LS", seed, "conditioned", {900: [[size, 0], [0, size]]}, 3.0))
     store.save({"run_id": "broken", "status": "failed", "error": "x", "evaluations": [], "task": {}})
     out = build_report(tmp_path / "res", tmp_path / "rep", thesis_dir=tmp_path / "no-thesis")
     names = {p.name for p in out.iterdir()}
@@ -47,8 +49,19 @@ def test_report_from_a_small_results_dir(tmp_path):
     assert "31,000 ± 12,706" in row and "| 2 |" in row and "2,000.0" in row
     capql_hv = 140 * 100  # single point (40, 0)
     assert f"{capql_hv:,}" in next(line for line in md.splitlines() if line.startswith(f"| {ENV} | CAPQL |"))
-    ratio = next(line for line in md.splitlines() if line.startswith(f"| {ENV} | hypervolume |"))
-    assert f"{31000 / capql_hv:.2f}" in ratio and "n/a" in ratio  # no GPI-LS / PGMORL runs: n/a
+    # paired (same seed) HV ratio EMOS/CAPQL: CAPQL has no spread, so Fieller's interval is the t interval of
+    # EMOS's mean over 14,000: (31,000 -+ 12,706) / 14,000 = [1.31, 3.12]
+    paired = [line for line in md.splitlines() if line.startswith(f"| {ENV} | ")]
+    hv = next(line for line in paired if "| hypervolume | EMOS | CAPQL |" in line)
+    assert "30,000; 32,000 | 14,000; 14,000 | ratio 2.21 | [1.31, 3.12] | EMOS higher |" in hv
+    hv_gpi = next(line for line in paired if "| hypervolume | EMOS | GPI-LS |" in line)
+    assert "ratio 1.03" in hv_gpi and "not established" in hv_gpi
+    eum = next(line for line in paired if "| eum | EMOS | CAPQL |" in line)
+    assert "| diff +" in eum and "ratio" not in eum  # EUM is compared by difference, never by ratio
+    assert "IGD reference fronts" in md and "union of the final fronts of all 6 runs at budget min1" in md
+    import json
+
+    assert json.loads((out / "igd_reference.json").read_text())[ENV] == [[110.0, 0.0], [0.0, 110.0]]
     ev = pd.read_csv(out / "evaluations_igd.csv")
     # the union front of the finals is EMOS seed 1's; its own IGD is 0
     best = ev[(ev["label"] == "EMOS") & (ev["seed"] == 1) & ev["final"]]

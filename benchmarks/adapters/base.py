@@ -84,9 +84,14 @@ class Adapter:
         """Train until ``hook`` returns True or the algorithm ends."""
         raise NotImplementedError
 
-    def candidates(self) -> dict[str, tuple[BatchPolicy, int] | np.ndarray]:
-        """Per protocol: (batch policy, number of policies) to evaluate, or already-evaluated points."""
+    def candidates(self, final: bool = True) -> dict[str, tuple[BatchPolicy, int] | np.ndarray]:
+        """Per protocol: (batch policy, number of policies) to evaluate, or already-evaluated points;
+        ``final=False`` at intermediate evaluation points."""
         raise NotImplementedError
+
+    def final_candidates_differ(self) -> bool:
+        """True when the final point evaluates other candidates than an intermediate one at the same step."""
+        return False
 
 
 @contextlib.contextmanager

@@ -52,10 +52,19 @@ class _ConditionedAdapter(HookedTrainingAdapter):
         self.agent = quiet(self.make_train_env(), gamma=self.env.gamma, log=False, seed=self.seed, device="cpu",
                            **self.spec.params)
 
-    def candidates(self) -> dict:
-        """The conditioned policy at ``num_conditioned_weights`` equally spaced weights."""
-        w = eval_weights(self.env.reward_dim, self.env.num_conditioned_weights)
+    def num_weights(self, final: bool) -> int:
+        """``num_conditioned_weights`` at the final point, ``num_conditioned_weights_intermediate`` (if set) before."""
+        n = self.env.num_conditioned_weights_intermediate
+        return int(self.env.num_conditioned_weights if final or n is None else n)
+
+    def candidates(self, final: bool = True) -> dict:
+        """The conditioned policy at :meth:`num_weights` equally spaced weights."""
+        w = eval_weights(self.env.reward_dim, self.num_weights(final))
         return {"conditioned": (conditioned_policy(self.agent, w), len(w))}
+
+    def final_candidates_differ(self) -> bool:
+        """True when intermediate points use fewer weights."""
+        return self.num_weights(True) != self.num_weights(False)
 
 
 @register("capql", "CAPQL")

@@ -54,7 +54,7 @@ class EMOSAdapter(Adapter):
                              num_eval_weights_for_eval=self.env.num_eum_weights,
                              callback=lambda emos: bool(hook(int(emos.global_step))))
 
-    def candidates(self) -> dict:
+    def candidates(self, final: bool = True) -> dict:
         """Archive policies (with the statistics they were archived with) and the current population."""
         a = self.agent
         nets = [p.network for p in a.archive.individuals] + [m.networks for m in a.agents]

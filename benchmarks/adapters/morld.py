@@ -44,7 +44,7 @@ class MORLDAdapter(HookedTrainingAdapter):
                                                        checkpoints=False, **self.spec.train), hook)
         eval_env.close()
 
-    def candidates(self) -> dict:
+    def candidates(self, final: bool = True) -> dict:
         """Archived copies and the current population, each its MOSAC actor."""
         a = self.agent
         actors = [p.wrapped.actor for p in a.archive.individuals] + [p.wrapped.actor for p in a.population]

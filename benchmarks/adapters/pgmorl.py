@@ -152,7 +152,7 @@ class PGMORLAdapter(Adapter):
         finally:
             eval_env.close()
 
-    def candidates(self) -> dict:
+    def candidates(self, final: bool = True) -> dict:
         """Archive copies (each with its own snapshot of statistics) + current agents; PGMORL's own evaluations."""
         from emos_plugin.evaluation import training_obs_stats
 

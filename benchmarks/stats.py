@@ -1,0 +1,83 @@
+"""Paired comparisons of two algorithms over seeds: ratio of means (Fieller interval) or mean difference (t)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: metrics compared by a ratio of means (positive and far from 0 by construction); the others by difference
+RATIO_METRICS = ("hypervolume",)
+NEAR_ZERO = 1e-6  # a denominator mean below this (relative to the values' scale) is "near 0": difference instead
+
+
+def t_quantile(n: int, level: float = 0.95) -> float:
+    """Two-sided Student-t quantile for ``n`` paired samples (n - 1 degrees of freedom)."""
+    from scipy import stats
+
+    return float(stats.t.ppf(0.5 + level / 2, n - 1))
+
+
+@dataclass(frozen=True)
+class Paired:
+    """Result of one paired comparison of A against B (same env, budget and seeds)."""
+
+    kind: str  # "ratio" (A mean / B mean) or "difference" (A mean - B mean)
+    estimate: float
+    low: float
+    high: float
+    n: int
+
+    @property
+    def verdict(self) -> str:
+        """"A higher" / "B higher" when the interval excludes 1 (ratio) or 0 (difference), else "not established"."""
+        null = 1.0 if self.kind == "ratio" else 0.0
+        if self.n < 2 or not (np.isfinite(self.low) and np.isfinite(self.high)):
+            return "not established"
+        if self.low > null:
+            return "A higher"
+        if self.high < null:
+            return "B higher"
+        return "not established"
+
+
+def paired_difference(a, b, level: float = 0.95) -> Paired:
+    """Mean of the per-seed differences a_i - b_i with its Student-t interval."""
+    d = np.asarray(a, float) - np.asarray(b, float)
+    n = d.size
+    if n < 2:
+        return Paired("difference", float(d.mean()) if n else float("nan"), float("nan"), float("nan"), n)
+    half = t_quantile(n, level) * d.std(ddof=1) / np.sqrt(n)
+    return Paired("difference", float(d.mean()), float(d.mean() - half), float(d.mean() + half), n)
+
+
+def fieller_ratio(a, b, level: float = 0.95) -> Paired:
+    """Ratio of means mean(a) / mean(b) of paired samples with Fieller's interval.
+
+    The interval holds the R with |mean(a) - R mean(b)| <= t * se(a - R b), se from the paired
+    per-seed values; it is unbounded (reported as infinite, "not established") when mean(b) is not
+    clearly away from 0.
+    """
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    n = a.size
+    ma, mb = a.mean(), b.mean()
+    if n < 2:
+        return Paired("ratio", float(ma / mb) if n and mb else float("nan"), float("nan"), float("nan"), n)
+    t2 = t_quantile(n, level) ** 2
+    cov = np.cov(a, b, ddof=1) / n  # variances and covariance of the two means
+    saa, sbb, sab = cov[0, 0], cov[1, 1], cov[0, 1]
+    qa, qb, qc = mb * mb - t2 * sbb, -2 * (ma * mb - t2 * sab), ma * ma - t2 * saa
+    if qa <= 0:
+        return Paired("ratio", float(ma / mb), float("-inf"), float("inf"), n)
+    disc = max(qb * qb - 4 * qa * qc, 0.0)
+    lo, hi = sorted(((-qb - np.sqrt(disc)) / (2 * qa), (-qb + np.sqrt(disc)) / (2 * qa)))
+    return Paired("ratio", float(ma / mb), float(lo), float(hi), n)
+
+
+def compare(metric: str, a, b, level: float = 0.95) -> Paired:
+    """Ratio (Fieller) for :data:`RATIO_METRICS` when every B value is clearly positive, else the difference."""
+    b_arr = np.asarray(b, float)
+    scale = max(np.abs(np.asarray(a, float)).max(initial=0.0), np.abs(b_arr).max(initial=0.0), 1.0)
+    if metric in RATIO_METRICS and b_arr.size and (b_arr > NEAR_ZERO * scale).all():
+        return fieller_ratio(a, b, level)
+    return paired_difference(a, b, level)
