@@ -23,7 +23,8 @@ def task(algo: str, steps: int = 600, **kw) -> RunTask:
 
 
 @pytest.mark.parametrize("algo, protocols", [("emos", {"frozen-obs"}), ("pgmorl", {"frozen-obs", "raw-obs"}),
-                                             ("capql", {"conditioned"}), ("gpi-ls", {"conditioned"})])
+                                             ("pgmorl-frozen", {"frozen-obs"}), ("capql", {"conditioned"}),
+                                             ("gpi-ls", {"conditioned"}), ("morld", {"policies"})])
 def test_every_algorithm_on_a_tiny_step_budget(algo, protocols):
     rec = run_one(task(algo))
     assert rec["status"] == "finished", rec.get("traceback")
@@ -31,6 +32,7 @@ def test_every_algorithm_on_a_tiny_step_budget(algo, protocols):
     assert rec["steps_per_second"] > 0 and rec["peak_rss_mb"] > 0
     assert set(rec["final"]) == protocols
     assert rec["versions"]["morl-baselines"].startswith("1.3")
+    assert rec["code"]["commit"] and isinstance(rec["code"]["dirty"], bool) and rec["code"]["tag"] in rec["run_id"]
     evals = rec["evaluations"]
     assert {e["protocol"] for e in evals} == protocols
     assert sum(e["final"] for e in evals) == len(protocols)  # exactly one final point per protocol
@@ -72,10 +74,40 @@ def test_emos_variant_and_failure_is_recorded():
     assert small["status"] == "failed" and "below EMOS's warm-up of 512 steps" in small["error"]
 
 
-def test_run_id_changes_with_settings_not_with_wandb():
+def test_run_id_changes_with_settings_and_code_not_with_wandb():
     a, b = task("capql"), task("capql", overrides={"capql": {"batch_size": 32}})
     assert a.run_id != b.run_id and a.run_id.startswith(f"{ENV}__capql__steps600__s0__")
-    assert dataclasses.replace(a, wandb_mode="offline").run_id == a.run_id
+    assert dataclasses.replace(a, wandb_mode="offline", command="x", timeout_minutes=3).run_id == a.run_id
+    other_commit = dict(a.code, commit="0" * 40, tag="000000000000")
+    dirty = dict(a.code, dirty=True, tag=a.code["tag"].split("-")[0] + "-dirty-12345678")
+    ids = {a.run_id, dataclasses.replace(a, code=other_commit).run_id, dataclasses.replace(a, code=dirty).run_id}
+    assert len(ids) == 3  # another commit, or uncommitted changes, never reuse a result
+
+
+def test_code_version_tracks_uncommitted_changes(tmp_path, monkeypatch):
+    import subprocess
+
+    from benchmarks import provenance
+
+    repo = tmp_path / "repo"
+    repo.mkdir()
+    git = ["git", "-C", str(repo), "-c", "user.email=t@t", "-c", "user.name=t"]
+    subprocess.run(git + ["init", "-q"], check=True)
+    (repo / "a.py").write_text("x = 1\n")
+    subprocess.run(git + ["add", "a.py"], check=True)
+    subprocess.run(git + ["commit", "-qm", "a"], check=True)
+    monkeypatch.setattr(provenance, "PROJECT_ROOT", repo)
+    versions = []
+    for text in (None, "x = 2\n", "x = 3\n"):
+        if text is not None:
+            (repo / "a.py").write_text(text)
+        (repo / "results.json").write_text("{}")  # untracked output files do not make the tree dirty
+        provenance.code_version.cache_clear()
+        versions.append(provenance.code_version())
+    provenance.code_version.cache_clear()
+    clean, dirty2, dirty3 = versions
+    assert clean["dirty"] is False and clean["tag"] == clean["commit"][:12]
+    assert dirty2["dirty"] and dirty3["dirty"] and dirty2["tag"] != dirty3["tag"] != clean["tag"]
 
 
 def test_three_objective_env():
