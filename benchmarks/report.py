@@ -131,7 +131,8 @@ def plot_curves(ev, env: str, budget: str, path: Path, thesis_dir: Path | None, 
 
     g = ev[(ev["env"] == env) & (ev["budget"] == budget)]
     keys = sorted({(lab, proto) for lab, proto in zip(g["label"], g["protocol"])})
-    colors = _colors(sorted(set(g["label"]) | set(THESIS_ALGOS)))
+    longer = _longer_step_runs(ev, env, budget)
+    colors = _colors(sorted(set(g["label"]) | set(longer["label"]) | set(THESIS_ALGOS)))
     fig, axes = plt.subplots(2, 3, figsize=(15, 8))
     for col, metric in enumerate(CURVE_METRICS):
         for row, (xcol, xlabel, scale) in enumerate((("global_step", "environment steps", 1.0),
@@ -154,6 +155,15 @@ def plot_curves(ev, env: str, budget: str, path: Path, thesis_dir: Path | None, 
                     ax.fill_between(x, mean - half, mean + half, color=colors[lab], alpha=0.15)
                 shown.extend(mean)
                 xmax = max(xmax, max(c[0].max() for c in curves))
+            if row == 0 and len(longer):  # runs of larger step budgets, over this budget's steps
+                for (lab, b), runs in longer.groupby(["label", "budget"]):
+                    curves = [(r["global_step"].to_numpy(float), r[metric].to_numpy(float))
+                              for _, r in runs[runs["global_step"] <= max(xmax, 1.0) * 1.05].sort_values(
+                                  "global_step").groupby("run_id") if len(r) > 1]
+                    if curves:
+                        x, mean, _ = band(curves)
+                        ax.plot(x, mean, "-.", color=colors[lab], lw=1.5, label=f"{lab} ({b} runs, n={len(curves)})")
+                        shown.extend(mean)
             if row == 0 and thesis_dir is not None and thesis_key:
                 for lab, algo in THESIS_ALGOS.items():
                     tc = load_thesis(thesis_dir, algo, metric, thesis_key)
@@ -173,12 +183,22 @@ def plot_curves(ev, env: str, budget: str, path: Path, thesis_dir: Path | None, 
             ax.grid(alpha=0.3)
             if row == 0 and col == 0:
                 ax.legend(fontsize=7)
-    fig.suptitle(f"{env}, budget {budget}: mean and 95% CI over seeds; thesis curves dashed (labelled 'thesis')")
+    fig.suptitle(f"{env}, budget {budget}: mean and 95% CI over seeds; thesis curves dashed (labelled 'thesis'); "
+                 "runs of larger step budgets dash-dotted")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=80)
     plt.close(fig)
     return path
+
+
+def _longer_step_runs(ev, env: str, budget: str):
+    """Evaluation rows of ``env`` at step budgets larger than ``budget`` (a step budget), raw-obs excluded."""
+    unit, size = _budget_key(budget)
+    if not unit:
+        return ev.iloc[0:0]
+    bigger = [b for b in ev[ev["env"] == env]["budget"].unique() if _budget_key(b)[0] and _budget_key(b)[1] > size]
+    return ev[(ev["env"] == env) & ev["budget"].isin(bigger) & (ev["protocol"] != "raw-obs")]
 
 
 def plot_best_fronts(ev, env: str, budget: str, path: Path) -> Path:

@@ -74,3 +74,24 @@ def test_report_needs_finished_runs(tmp_path):
     store.save({"run_id": "broken", "status": "failed", "error": "x", "evaluations": [], "task": {}})
     with pytest.raises(ValueError, match="no finished runs"):
         build_report(tmp_path / "res")
+
+
+def test_report_draws_longer_step_budgets_over_a_shorter_one(tmp_path):
+    from benchmarks.report import _longer_step_runs, _load, build_report
+
+    store = ResultsStore(tmp_path / "res")
+    for seed in (0, 1):
+        rec = _record("capql", "CAPQL", seed, "conditioned", {100: [[10, 0]], 200: [[40, 0]]}, 100.0)
+        long = _record("emos", "EMOS", seed, "frozen-obs", {100: [[5, 5]], 200: [[50, 5]], 1000: [[90, 5]]}, 900.0)
+        for r, budget in ((rec, "steps200"), (long, "steps1000")):
+            r["run_id"] = r["run_id"].replace("min1", budget)
+            r["task"]["budget_tag"] = budget
+            for e in r["evaluations"]:
+                e["budget"], e["run_id"] = budget, r["run_id"]
+            store.save(r)
+    _, ev, _ = _load(tmp_path / "res")
+    over = _longer_step_runs(ev, ENV, "steps200")
+    assert set(over["label"]) == {"EMOS"} and set(over["budget"]) == {"steps1000"}
+    assert _longer_step_runs(ev, ENV, "steps1000").empty
+    md = (build_report(tmp_path / "res", tmp_path / "rep", thesis_dir=tmp_path / "none") / "report.md").read_text()
+    assert "union of the final fronts of all 2 runs at budget steps1000" in md  # the largest budget
