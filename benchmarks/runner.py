@@ -224,7 +224,7 @@ def run_one(task: RunTask) -> dict:
         record.update(status="finished", global_step=step, train_steps=adapter.train_steps(),
                       eval_steps=adapter.eval_steps(),
                       benchmark_eval_steps=evaluator.pool.count.steps, train_seconds=train_s,
-                      steps_per_second=step / train_s if train_s > 0 else float("nan"),
+                      steps_per_second=adapter.train_steps() / train_s if train_s > 0 else float("nan"),  # real steps
                       final={r["protocol"]: {k: r[k] for k in ("hypervolume", "eum", "sparsity", "cardinality",
                                                                 "front")} for r in final})
     except Exception as err:  # a failed run is a result: recorded, the grid goes on

@@ -1,4 +1,4 @@
-"""The grid: results store, resume, failures recorded, local process pool and Ray backends."""
+"""The grid: results store, resume, failures recorded, local (one process per run) and Ray backends."""
 
 import json
 import logging
