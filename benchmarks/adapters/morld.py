@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
+
 import numpy as np
 
 from benchmarks.adapters.base import BIG_STEPS, Hook
@@ -25,9 +28,6 @@ class MORLDAdapter(HookedTrainingAdapter):
 
     def __init__(self, spec, env, seed: int):
         super().__init__(spec, env, seed)
-        import contextlib
-        import io
-
         from morl_baselines.multi_policy.morld.morld import MORLD
 
         quiet = type("QuietMORLD", (MORLD,), {"close_wandb": lambda self: None})
