@@ -5,7 +5,7 @@ folder of ``python -m benchmarks run`` (one budget), and writes per env: a table
 configuration (final hypervolume, EUM, cardinality, the final population's range per objective,
 the share of children dominated by a parent, train and evaluation steps, steps/s; mean with a 95%
 Student-t interval and the per-seed values), paired comparisons with the control on the same
-seeds (hypervolume ratio, EUM difference, each with a 95% t interval over seeds; "not
+seeds (ratio of mean hypervolumes with Fieller's interval, EUM difference with a t interval; "not
 established" where the interval includes 1 or 0), and curves over steps with the thesis's curves.
 """
 
@@ -16,8 +16,10 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.config import load_toml
-from benchmarks.report import THESIS_DIR, _load, mean_ci, plot_curves
+from benchmarks.report import THESIS_DIR, _load, plot_curves
+from benchmarks.stats import compare
 from benchmarks.store import atomic_write_text
+from benchmarks.tables import mean_ci
 
 CONTROL = "MOPPO-indep"
 PROTOCOL = "frozen-obs"
@@ -33,8 +35,8 @@ def _run_rows(records: list[dict]) -> list[dict]:
         rows.append({"label": r["task"]["label"], "env": r["task"]["env"]["env_id"], "seed": int(r["task"]["seed"]),
                      "hv": final["hypervolume"], "eum": final["eum"], "card": final["cardinality"],
                      "range": s.get("population_range"), "dominated": s.get("children_dominated_share"),
-                     "children": s.get("children"), "train_steps": r.get("global_step"),
-                     "eval_steps": s.get("eval_steps"), "sps": r.get("steps_per_second"),
+                     "children": s.get("children"), "train_steps": r.get("train_steps", r.get("global_step")),
+                     "eval_steps": r.get("eval_steps", s.get("eval_steps")), "sps": r.get("steps_per_second"),
                      "train_seconds": r.get("train_seconds"), "commit": r.get("commit")})
     return rows
 
@@ -49,24 +51,18 @@ def _cell(values: list, digits: int) -> str:
     return f"{mean:.{digits}f}{ci} ({seeds})"
 
 
-def paired(values: dict[int, float], control: dict[int, float], kind: str) -> str:
-    """Per-seed paired comparison: mean of ratios (kind "ratio") or differences ("diff") with a 95% t interval."""
+def paired(values: dict[int, float], control: dict[int, float], metric: str) -> str:
+    """Paired comparison on the seeds both have (:func:`benchmarks.stats.compare`: Fieller ratio of means
+    for the hypervolume, mean difference with a t interval otherwise), with the per-seed values."""
     seeds = sorted(set(values) & set(control))
     if not seeds:
         return "no paired seeds"
-    if kind == "ratio":
-        d = [values[s] / control[s] for s in seeds]
-        null = 1.0
-    else:
-        d = [values[s] - control[s] for s in seeds]
-        null = 0.0
-    mean, half, n = mean_ci(d)
-    per = ", ".join(f"s{s}: {x:.2f}" for s, x in zip(seeds, d))
-    if not np.isfinite(half):
-        return f"{mean:.2f} (n={n}; {per}; no interval)"
-    lo, hi = mean - half, mean + half
-    verdict = "not established" if lo <= null <= hi else ("higher" if lo > null else "lower")
-    return f"{mean:.2f} [{lo:.2f}, {hi:.2f}] {verdict} (n={n}; {per})"
+    p = compare(metric, [values[s] for s in seeds], [control[s] for s in seeds])
+    op = "/" if p.kind == "ratio" else "-"
+    per = ", ".join(f"s{s}: {values[s]:.1f} {op} {control[s]:.1f}" for s in seeds)
+    verdict = {"A higher": "higher", "B higher": "lower"}.get(p.verdict, p.verdict)
+    interval = f" [{p.low:.2f}, {p.high:.2f}]" if np.isfinite(p.low) and np.isfinite(p.high) else " [unbounded]"
+    return f"{p.estimate:.2f}{interval} {verdict} (n={p.n}; {per})"
 
 
 def env_section(rows: list[dict], env: str, order: list[str]) -> str:
@@ -89,15 +85,17 @@ def env_section(rows: list[dict], env: str, order: list[str]) -> str:
             _cell([r["eval_steps"] for r in rs], 0), _cell([r["sps"] for r in rs], 0)]) + " |")
     ctrl = {r["seed"]: r for r in g if r["label"] == CONTROL}
     if ctrl:
-        out += ["", f"Paired with the control ({CONTROL}) on the same seeds: hypervolume ratio and EUM difference, "
-                    "mean over seeds with a 95% t interval.", "",
+        out += ["", f"Paired with the control ({CONTROL}) on the same seeds: ratio of mean hypervolumes with "
+                    "Fieller's 95% interval, mean EUM difference with a 95% t interval; \"not established\" where "
+                    "the interval includes 1 (ratio) or 0 (difference).", "",
                 "| configuration | HV / control HV | EUM - control EUM |", "|---|---|---|"]
         for lab in labels:
             if lab == CONTROL:
                 continue
             rs = {r["seed"]: r for r in g if r["label"] == lab}
-            out.append(f"| {lab} | {paired({s: r['hv'] for s, r in rs.items()}, {s: r['hv'] for s, r in ctrl.items()}, 'ratio')}"
-                       f" | {paired({s: r['eum'] for s, r in rs.items()}, {s: r['eum'] for s, r in ctrl.items()}, 'diff')} |")
+            hv = paired({s: r["hv"] for s, r in rs.items()}, {s: r["hv"] for s, r in ctrl.items()}, "hypervolume")
+            eum = paired({s: r["eum"] for s, r in rs.items()}, {s: r["eum"] for s, r in ctrl.items()}, "eum")
+            out.append(f"| {lab} | {hv} | {eum} |")
     return "\n".join(out)
 
 

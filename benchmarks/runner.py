@@ -17,6 +17,7 @@ import numpy as np
 from emos_plugin import persistence
 from benchmarks.config import AlgoSpec, EnvProtocol, config_hash
 from benchmarks.protocol import EnvPool, front_metrics, pareto_front, rollout
+from benchmarks.provenance import code_version
 
 logger = logging.getLogger(__name__)
 PACKAGES = ("emos-plugin", "morl-baselines", "mo-gymnasium", "gymnasium", "mujoco", "torch", "numpy", "wandb")
@@ -38,6 +39,9 @@ class RunTask:
     wandb_entity: str | None = None
     wandb_dir: str | None = None
     extra_tags: tuple = field(default_factory=tuple)
+    code: dict = field(default_factory=code_version)  # git commit / dirty state of the grid's code
+    command: str = ""  # the command line that made the grid
+    timeout_minutes: float | None = None  # the runner kills the run after this long (None: never)
 
     @property
     def budget_tag(self) -> str:
@@ -48,9 +52,10 @@ class RunTask:
 
     @property
     def run_id(self) -> str:
-        """Stable identity: env, algorithm, budget, seed and a hash of every setting that changes results."""
+        """Stable identity: env, algorithm, budget, seed, code version (commit, dirty diff) and a hash of
+        every setting that changes results; changed code never reuses an old result."""
         h = config_hash(asdict(self.algo), self.env.to_dict(), self.eval_every_steps, self.eval_every_seconds)
-        return f"{self.env.env_id}__{self.algo.key}__{self.budget_tag}__s{self.seed}__{h}"
+        return f"{self.env.env_id}__{self.algo.key}__{self.budget_tag}__s{self.seed}__{self.code['tag']}__{h}"
 
     def to_dict(self) -> dict:
         """Plain dict (JSON), with derived names."""
@@ -75,6 +80,14 @@ def _rss_mb() -> float:
         return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
+def _load() -> float:
+    """The machine's 1-minute load average (NaN where the OS has none)."""
+    try:
+        return float(os.getloadavg()[0])
+    except OSError:  # pragma: no cover - not on Linux/macOS
+        return float("nan")
+
+
 class Evaluator:
     """Budget clock + evaluation schedule. Training time excludes the time spent evaluating."""
 
@@ -88,6 +101,7 @@ class Evaluator:
         self.next_time = task.eval_every_seconds or None
         self.peak_rss_mb = _rss_mb()
         self.last_step = -1
+        self.loads = [_load()]
 
     def train_seconds(self) -> float:
         """Seconds spent training so far (evaluation excluded)."""
@@ -117,15 +131,17 @@ class Evaluator:
 
     def evaluate(self, step: int, final: bool = False) -> list[dict]:
         """Evaluate the adapter's candidates under every protocol; appends (and returns) one row per protocol."""
-        if step == self.last_step:  # nothing trained since the last point: reuse it
-            last = [r for r in self.rows if r["global_step"] == step]
-            for r in last:
-                r["final"] = r["final"] or final
-            return last
+        if step == self.last_step:  # nothing trained since the last point: reuse it, unless the final
+            last = [r for r in self.rows if r["global_step"] == step]  # point evaluates other candidates
+            if not (final and self.adapter.final_candidates_differ()):
+                for r in last:
+                    r["final"] = r["final"] or final
+                return last
+            self.rows = [r for r in self.rows if r["global_step"] != step]
         start = time.perf_counter()
         train_s = self.train_seconds()
         env, rows = self.task.env, []
-        for protocol, cand in self.adapter.candidates().items():
+        for protocol, cand in self.adapter.candidates(final=final).items():
             if isinstance(cand, tuple):
                 act, n = cand
                 returns = rollout(act, n, self.pool, env.num_episodes, env.gamma, env.eval_seed)
@@ -136,10 +152,11 @@ class Evaluator:
             rows.append({"run_id": self.task.run_id, "algo": self.task.algo.algo, "variant": self.task.algo.variant,
                          "label": self.task.algo.label, "env": env.env_id, "seed": self.task.seed,
                          "budget": self.task.budget_tag, "protocol": protocol, "global_step": int(step),
-                         "train_seconds": round(train_s, 3), "final": bool(final), "num_candidates": int(len(points)),
+                         "train_steps": int(self.adapter.train_steps()), "eval_steps": int(self.adapter.eval_steps()), "train_seconds": round(train_s, 3), "final": bool(final), "num_candidates": int(len(points)),
                          **metrics, "front": pareto_front(points).round(4).tolist()})
         self.eval_seconds += time.perf_counter() - start
         self.peak_rss_mb = max(self.peak_rss_mb, _rss_mb())
+        self.loads.append(_load())
         self.rows.extend(rows)
         self.last_step = step
         if self.wandb_run is not None:
@@ -184,11 +201,12 @@ def pin_threads() -> None:
 
 def run_one(task: RunTask) -> dict:
     """Run ``task``; always returns a record (status "finished" or "failed" with the error), never raises."""
-    from benchmarks.algorithms import make_adapter
+    from benchmarks.adapters import make_adapter
 
     pin_threads()
     started = time.time()
-    record = {"run_id": task.run_id, "task": task.to_dict(), "versions": package_versions(),
+    record = {"run_id": task.run_id, "task": task.to_dict(), "code": task.code, "command": task.command,
+              "versions": package_versions(),
               "host": platform.node(), "pid": os.getpid(), "started": started, "status": "running"}
     evaluator, run = None, None
     try:
@@ -203,8 +221,11 @@ def run_one(task: RunTask) -> dict:
         train_s = evaluator.train_seconds()
         step = adapter.global_step()
         final = evaluator.evaluate(step, final=True)
-        record.update(status="finished", global_step=step, train_seconds=train_s, algo_summary=adapter.summary(),
-                      steps_per_second=step / train_s if train_s > 0 else float("nan"),
+        record.update(status="finished", global_step=step, train_steps=adapter.train_steps(),
+                      algo_summary=adapter.summary(),
+                      eval_steps=adapter.eval_steps(),
+                      benchmark_eval_steps=evaluator.pool.count.steps, train_seconds=train_s,
+                      steps_per_second=adapter.train_steps() / train_s if train_s > 0 else float("nan"),  # real steps
                       final={r["protocol"]: {k: r[k] for k in ("hypervolume", "eum", "sparsity", "cardinality",
                                                                 "front")} for r in final})
     except Exception as err:  # a failed run is a result: recorded, the grid goes on
@@ -212,8 +233,10 @@ def run_one(task: RunTask) -> dict:
         logger.error("run %s failed: %s", task.run_id, record["error"])
     finally:
         if evaluator is not None:
+            loads = evaluator.loads + [_load()]
             record.update(evaluations=evaluator.rows, eval_seconds=evaluator.eval_seconds,
-                          peak_rss_mb=evaluator.peak_rss_mb)
+                          peak_rss_mb=evaluator.peak_rss_mb, load_1min_mean=float(np.mean(loads)),
+                          load_1min_max=float(np.max(loads)))
             evaluator.pool.close()
         else:
             record.update(evaluations=[], peak_rss_mb=_rss_mb())

@@ -1,20 +1,22 @@
-"""The ablation report's paired statistics, checked by hand."""
+"""The ablation report's paired comparisons: what is paired and how it is compared."""
 
 from benchmarks.ablation import paired
+from benchmarks.stats import compare
 
 
-def test_paired_ratio_with_t_interval():
-    # ratios 1.2, 1.4, 1.3: mean 1.3, sd 0.1, t(0.975, 2) = 4.3027, half = 4.3027 * 0.1 / sqrt(3) = 0.2484
-    out = paired({0: 120.0, 1: 140.0, 2: 130.0}, {0: 100.0, 1: 100.0, 2: 100.0}, "ratio")
-    assert out.startswith("1.30 [1.05, 1.55] higher")
+def test_hypervolume_is_a_ratio_on_the_shared_seeds():
+    out = paired({0: 120.0, 1: 140.0, 2: 130.0, 7: 1.0}, {0: 100.0, 1: 100.0, 2: 110.0}, "hypervolume")
+    p = compare("hypervolume", [120.0, 140.0, 130.0], [100.0, 100.0, 110.0])
+    assert p.kind == "ratio" and out.startswith(f"{p.estimate:.2f} [{p.low:.2f}, {p.high:.2f}]")
+    assert "n=3" in out and "s7" not in out and "s2: 130.0 / 110.0" in out
 
 
-def test_paired_interval_crossing_one_is_not_established():
-    out = paired({0: 90.0, 1: 140.0, 2: 100.0}, {0: 100.0, 1: 100.0, 2: 100.0}, "ratio")
-    assert "not established" in out
+def test_eum_is_a_difference_and_crossing_zero_is_not_established():
+    out = paired({0: 5.0, 1: -3.0, 2: 1.0}, {0: 1.0, 1: 2.0, 2: 0.0}, "eum")
+    assert out.startswith("0.00 [") and "not established" in out and "s1: -3.0 - 2.0" in out
+    assert paired({3: 1.0}, {4: 1.0}, "eum") == "no paired seeds"
 
 
-def test_paired_difference_and_unpaired_seeds():
-    out = paired({0: 5.0, 1: 7.0, 5: 1.0}, {0: 1.0, 1: 2.0, 2: 3.0}, "diff")
-    assert out.startswith("4.50") and "n=2" in out and "s5" not in out  # only seeds 0 and 1 pair
-    assert paired({3: 1.0}, {4: 1.0}, "diff") == "no paired seeds"
+def test_clear_gain_is_reported_higher():
+    out = paired({0: 130.0, 1: 131.0, 2: 129.0}, {0: 100.0, 1: 100.5, 2: 99.5}, "hypervolume")
+    assert " higher " in out and out.startswith("1.30")

@@ -6,7 +6,8 @@ import pytest
 
 from benchmarks.protocol import (EnvPool, conditioned_policy, eval_weights, front_metrics, igd_to, network_policies,
                                  pareto_front, rollout)
-from benchmarks.report import band, mean_ci
+from benchmarks.report import band
+from benchmarks.tables import mean_ci
 
 
 class ToyMOEnv(gym.Env):
@@ -74,7 +75,8 @@ def test_rollout_discounted_returns_and_seeds():
     np.testing.assert_allclose(returns[2, :, 0], [2 * disc] * 2)
     np.testing.assert_allclose(returns[:, :, 1], 2 * disc)
     # episode e of every policy starts from seed + e
-    assert [env.resets[-1] for env in pool.envs] == [10, 11, 10, 11, 10, 11]
+    assert [env.unwrapped.resets[-1] for env in pool.envs] == [10, 11, 10, 11, 10, 11]
+    assert pool.count.steps == 3 * 2 * 3  # every step of every pooled env is counted
 
 
 def test_conditioned_policy_uses_each_rows_weight():

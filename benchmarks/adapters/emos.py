@@ -1,0 +1,87 @@
+"""EMOS (this package) as a benchmark algorithm."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from benchmarks.adapters.base import Adapter, Hook, counted_makes, counted_moppo_envs
+from benchmarks.protocol import network_policies
+from benchmarks.registry import register
+
+
+@register("emos", "EMOS")
+class EMOSAdapter(Adapter):
+    """EMOS from ``emos_plugin``; stops through its training callback.
+
+    Its training envs (morl-baselines' MOPPO ``make_env``) and its own evaluations
+    (``emos_plugin.evaluation.evaluate_networks``, frozen training statistics: they feed its archive
+    and selection) count their env steps.
+    """
+
+    protocols = ("frozen-obs",)
+
+    def __init__(self, spec, env, seed: int):
+        super().__init__(spec, env, seed)
+        with counted_moppo_envs(self.train_count):
+            self.agent = self.make_agent()
+
+    def make_agent(self):
+        """The EMOS instance (subclasses may build another EMOS-like class)."""
+        from emos_plugin import EMOS
+
+        return EMOS(self.env.env_id, seed=self.seed, gamma=self.env.gamma, log=False, progress_bar=False,
+                    **self.spec.params)
+
+    def total_steps(self, steps: int | None, minutes: float | None) -> int:
+        """At least the warm-up (EMOS refuses less); a step budget below it is an error."""
+        total = super().total_steps(steps, minutes)
+        need = self.agent.warmup_steps_needed()
+        if steps is not None and total < need:
+            raise ValueError(f"--steps {steps} is below EMOS's warm-up of {need} steps; use a smaller preset "
+                             f"(e.g. --preset laptop) or a larger budget")
+        return max(total, need)
+
+    def global_step(self) -> int:
+        """EMOS's global step (real training env steps, counted on its sub-environments)."""
+        return int(self.agent.global_step)
+
+    def train(self, total: int, hook: Hook) -> None:
+        """EMOS.train with the hook as callback; its evaluation envs count their steps."""
+        from emos_plugin import evaluation
+
+        with counted_makes(evaluation, self.eval_count), counted_moppo_envs(self.train_count):
+            self.agent.train(total, ref_point=np.array(self.env.ref_point),
+                             num_eval_weights_for_eval=self.env.num_eum_weights,
+                             callback=lambda emos: bool(hook(int(emos.global_step))))
+
+    def candidates(self, final: bool = True) -> dict:
+        """Archive policies (with the statistics they were archived with) and the current population."""
+        a = self.agent
+        nets = [p.network for p in a.archive.individuals] + [m.networks for m in a.agents]
+        stats = [p.obs_stats for p in a.archive.individuals] + self.member_stats()
+        return {"frozen-obs": (network_policies(nets, stats), len(nets))}
+
+    def member_stats(self) -> list:
+        """Frozen training statistics of every current member (its own, or the shared ones of preset "thesis")."""
+        return [self.agent.member_obs_stats(i) for i in range(len(self.agent.agents))]
+
+    def summary(self) -> dict:
+        """EMOS's own counts: evaluation steps, generations, children dominated by a parent, final population."""
+        a = self.agent
+        ev = np.asarray(a.evaluations, dtype=np.float64)
+        return {"eval_steps": int(a.eval_steps), "generations": int(a.generation), "preset": a.preset,
+                "children": len(a.children), "children_dominated_share": a.children_dominated_share(),
+                "population": ev.tolist(), "population_range": np.ptp(ev, axis=0).tolist(),
+                "archive_size": len(a.archive.evaluations), "timings": dict(a.timings)}
+
+
+@register("moppo-indep", "MOPPO-indep")
+class IndependentMOPPOAdapter(EMOSAdapter):
+    """The independent-MOPPO control: EMOS's preset "independent" (same warm-up, no selection, no evolution)."""
+
+    def make_agent(self):
+        """EMOS with ``preset="independent"`` unless the section names another."""
+        from emos_plugin import EMOS
+
+        params = {"preset": "independent", **self.spec.params}
+        return EMOS(self.env.env_id, seed=self.seed, gamma=self.env.gamma, log=False, progress_bar=False, **params)
