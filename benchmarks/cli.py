@@ -7,7 +7,7 @@ import logging
 import sys
 from pathlib import Path
 
-from benchmarks.config import ALGORITHMS, parse_overrides, parse_protocol, resolve_algo, resolve_env
+from benchmarks.config import ALGORITHMS, parse_overrides, parse_protocol, resolve_algo, resolve_env, validate_spec
 
 logger = logging.getLogger("benchmarks")
 DEFAULT_EVAL_POINTS = 5
@@ -75,6 +75,8 @@ def build_tasks(args: argparse.Namespace) -> list:
     if bad:
         raise ValueError(f"--set names unknown algorithm(s) {bad}; known: {list(ALGORITHMS)}")
     specs = [resolve_algo(a, args.preset, overrides) for a in dict.fromkeys(args.algos)]
+    for spec in specs:  # every key of the grid, before the first run
+        validate_spec(spec, overrides)
     envs = [resolve_env(e, args.ref_point, protocol=parse_protocol(args.protocol)) for e in dict.fromkeys(args.envs)]
     if args.eval_every_steps is None and args.eval_every_seconds is None:
         if args.steps is not None:
@@ -94,7 +96,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     from benchmarks.backends import run_local, run_ray
     from benchmarks.store import ResultsStore
 
-    tasks = build_tasks(args)
+    from emos_plugin.preflight import check_output_dir
+
+    tasks = build_tasks(args)  # env ids and every setting of the grid are checked before a folder is made
+    check_output_dir(args.out, "--out")
+    if tasks and tasks[0].wandb_mode != "disabled":
+        check_output_dir(Path(args.out) / "wandb", "--out (its wandb folder)")
     store = ResultsStore(args.out)
     todo = [t for t in tasks if not store.is_finished(t.run_id)]
     logger.info("%d runs in the grid, %d already finished, %d to run", len(tasks), len(tasks) - len(todo), len(todo))

@@ -6,7 +6,7 @@ import copy
 import hashlib
 import json
 import tomllib
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -111,6 +111,114 @@ def resolve_algo(name: str, preset: str | None = None, overrides: dict | None = 
     return AlgoSpec(base, variant, merged, train, bench)
 
 
+# What the adapters of benchmarks/algorithms.py pass themselves (a --set of these would clash) and
+# the settings they read from [ALGO.bench]; everything else of the constructor/train() is settable.
+_SET_BY_ADAPTER = {
+    "emos": {"params": {"env_id", "env", "seed", "gamma", "log", "progress_bar"}, "train": None},
+    "pgmorl": {"params": {"env_id", "env", "seed", "gamma", "log"}, "train": None},
+    "capql": {"params": {"env", "gamma", "log", "seed", "device"},
+              "train": {"total_timesteps", "eval_env", "ref_point", "num_eval_weights_for_front",
+                        "num_eval_weights_for_eval", "eval_freq"}},
+    "gpi-ls": {"params": {"env", "gamma", "log", "seed", "device", "dyna"},
+               "train": {"total_timesteps", "eval_env", "ref_point", "num_eval_weights_for_eval",
+                         "num_eval_episodes_for_front", "num_eval_weights_for_front", "weight_selection_algo",
+                         "checkpoints", "eval_freq", "eval_mo_freq"}},
+}
+BENCH_KEYS = ("nominal_steps_per_second",)
+
+
+def _algorithm_class(algo: str) -> type:
+    if algo == "emos":
+        from emos_plugin import EMOS
+        return EMOS
+    if algo == "pgmorl":
+        from morl_baselines.multi_policy.pgmorl.pgmorl import PGMORL
+        return PGMORL
+    if algo == "capql":
+        from morl_baselines.multi_policy.capql.capql import CAPQL
+        return CAPQL
+    from morl_baselines.multi_policy.gpi_pd.gpi_pd_continuous_action import GPILSContinuousAction
+    return GPILSContinuousAction
+
+
+def _named_parameters(func_of: type, method: str) -> set[str]:
+    """Named parameters of ``method`` along the MRO until a signature without ``**kwargs``."""
+    import inspect
+
+    names: set[str] = set()
+    for klass in func_of.__mro__:
+        if method not in vars(klass):
+            continue
+        params = inspect.signature(vars(klass)[method]).parameters.values()
+        names |= {p.name for p in params if p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD) and p.name != "self"}
+        if not any(p.kind == p.VAR_KEYWORD for p in params):
+            break
+    return names
+
+
+def allowed_keys(algo: str) -> dict[str, set[str]]:
+    """Settable keys of ``algo``: constructor arguments, ``train`` arguments and ``bench`` settings."""
+    cls, fixed = _algorithm_class(algo), _SET_BY_ADAPTER[algo]
+    params = _named_parameters(cls, "__init__") - fixed["params"]
+    if algo == "emos":
+        from emos_plugin.config import EMOSConfig
+        params |= {f.name for f in fields(EMOSConfig)}
+    train = set() if fixed["train"] is None else _named_parameters(cls, "train") - fixed["train"]
+    return {"params": params, "train": train, "bench": set(BENCH_KEYS)}
+
+
+def _flat_keys(tree: dict, prefix: str = "") -> list[str]:
+    out = []
+    for key, value in tree.items():
+        if key in SECTION_KEYS and not prefix and isinstance(value, dict):
+            out += [f"{key}.{k}" for k in value]
+        else:
+            out.append(prefix + key)
+    return out
+
+
+def validate_spec(spec: AlgoSpec, overrides: dict | None = None) -> None:
+    """Check every key (and EMOS's/MOPPO's values) of a resolved algorithm before any run starts.
+
+    Raises ``ValueError`` with one line: an unknown key names where it came from (``--set`` or
+    configs/algorithms.toml) and the allowed keys; a bad value names the parameter and its rule.
+    """
+    allowed = allowed_keys(spec.algo)
+    from_set = set()
+    for name in (spec.algo, spec.key):
+        from_set |= set(_flat_keys((overrides or {}).get(name, {})))
+    sections = {"params": spec.params, "train": spec.train, "bench": spec.bench}
+    for section, values in sections.items():
+        for key in values:
+            if key in allowed[section]:
+                continue
+            shown = key if section == "params" else f"{section}.{key}"
+            where = f"--set {spec.key}.{shown}" if shown in from_set else "configs/algorithms.toml"
+            label = "parameter" if section == "params" else f"{section} setting"
+            keys = ", ".join(sorted(allowed[section])) or f"none (the {spec.algo} adapter takes no {section} settings)"
+            raise ValueError(f"unknown {label} {shown!r} of {spec.key} ({where}); allowed: {keys}")
+    if spec.algo in ("emos", "pgmorl"):
+        _check_moppo_values(spec)
+
+
+def _check_moppo_values(spec: AlgoSpec) -> None:
+    """EMOS's own parameters and MOPPO's batch rule, checked without building an env."""
+    import inspect
+
+    from emos_plugin.config import EMOSConfig, check_moppo_batch
+
+    defaults = {k: p.default for k, p in inspect.signature(_algorithm_class(spec.algo).__init__).parameters.items()}
+    value = {k: spec.params.get(k, defaults.get(k)) for k in ("num_envs", "steps_per_iteration", "num_minibatches")}
+    try:
+        if spec.algo == "emos":
+            config_keys = {f.name for f in fields(EMOSConfig)}
+            EMOSConfig(**{"pop_size": spec.params.get("pop_size", defaults["pop_size"]),
+                          **{k: v for k, v in spec.params.items() if k in config_keys}})
+        check_moppo_batch(**value)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{spec.key}: {err}") from None
+
+
 @dataclass(frozen=True)
 class EnvProtocol:
     """Evaluation protocol of one env (same for every algorithm)."""
@@ -133,12 +241,10 @@ class EnvProtocol:
 def env_reward_dim(env_id: str) -> int:
     """Reward dimension of an MO-Gymnasium env; ``ValueError`` naming --envs if unknown or not continuous."""
     import gymnasium as gym
-    import mo_gymnasium as mo_gym
 
-    try:
-        env = mo_gym.make(env_id)
-    except Exception as err:  # gymnasium raises several error types for unknown ids
-        raise ValueError(f"unknown env {env_id!r} in --envs: {err}") from None
+    from emos_plugin.preflight import make_env
+
+    env = make_env(env_id, "--envs")
     try:
         if not isinstance(env.action_space, gym.spaces.Box):
             raise ValueError(f"env {env_id!r} in --envs has a discrete action space; the benchmark needs continuous actions")

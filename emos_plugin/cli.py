@@ -38,21 +38,57 @@ def add_train_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--checkpoint-dir", default=None,
                    help="write DIR/latest.pt atomically after every --checkpoint-every warm-up iterations/generations")
     p.add_argument("--checkpoint-every", type=int, default=1, help="checkpoint interval (default: 1)")
-    p.add_argument("--resume", action="store_true",
-                   help="continue from --checkpoint-dir/latest.pt if it exists (same arguments as the first run)")
+    again = p.add_mutually_exclusive_group()
+    again.add_argument("--resume", action="store_true",
+                       help="continue from --checkpoint-dir/latest.pt if it exists (same arguments as the first run)")
+    again.add_argument("--overwrite", action="store_true",
+                       help="start a new run even if --checkpoint-dir already holds a checkpoint (it is replaced); "
+                            "without --resume or --overwrite such a folder is refused")
     p.set_defaults(func=cmd_train)
+
+
+def check_checkpoint_dir(folder: Path, env: str, resume: bool, overwrite: bool) -> None:
+    """Refuse a checkpoint folder that already holds a checkpoint unless ``resume`` or ``overwrite``.
+
+    With ``resume`` the checkpoint is read (its seal verified) and must be of ``env``. Raises
+    ``ValueError`` (one line naming --checkpoint-dir and what is there).
+    """
+    from emos_plugin.persistence import LATEST, describe_checkpoint, read_checkpoint
+
+    latest = folder / LATEST
+    if not latest.exists():
+        return
+    if not resume and not overwrite:
+        raise ValueError(f"--checkpoint-dir {folder} already holds a checkpoint ({describe_checkpoint(latest)}); "
+                         f"pass --resume to continue it or --overwrite to replace it with a new run")
+    if resume:
+        trained_on = _trained_on(read_checkpoint(latest))
+        if trained_on != env:
+            raise ValueError(f"--resume: {latest} was trained on {trained_on}, not --env {env}")
 
 
 def cmd_train(args: argparse.Namespace) -> int:
     from emos_plugin import EMOS
     from emos_plugin.plotting import objective_names, plot_fronts, write_front_csv
 
+    from emos_plugin.preflight import check_env_id, check_output_dir
+
     need = args.warmup_iterations * args.pop_size * args.num_envs * args.steps_per_iteration
     if args.steps < need:  # the same check as EMOS.check_train_args, before a wandb run is opened
         raise ValueError(f"total_timesteps must be >= {need} for the warm-up (warmup_iterations x pop_size x "
                          f"num_envs x steps_per_iteration); got {args.steps} (--steps)")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    if args.resume and args.checkpoint_dir is None:
+        raise ValueError("--resume needs --checkpoint-dir (the folder of latest.pt)")
+    if args.overwrite and args.checkpoint_dir is None:
+        raise ValueError("--overwrite needs --checkpoint-dir (the folder of latest.pt)")
+    check_env_id(args.env, "--env")  # before any folder is created
+    # every output location is created and test-written before anything trains
+    out = check_output_dir(args.out, "--out")
+    if args.wandb_mode != "disabled":
+        check_output_dir(out / "wandb", "--out (its wandb folder)")
+    if args.checkpoint_dir is not None:
+        check_checkpoint_dir(check_output_dir(args.checkpoint_dir, "--checkpoint-dir"), args.env, args.resume,
+                             args.overwrite)
     agent = EMOS(args.env, seed=args.seed, pop_size=args.pop_size, num_envs=args.num_envs,
                  steps_per_iteration=args.steps_per_iteration, warmup_iterations=args.warmup_iterations,
                  evolutionary_iterations=args.evolutionary_iterations, gamma=args.gamma,
@@ -60,8 +96,6 @@ def cmd_train(args: argparse.Namespace) -> int:
                  project_name=args.project, progress_bar=not args.no_progress)
     ref = np.array(args.ref_point if args.ref_point is not None else [-100.0] * agent.reward_dim)
     agent.check_train_args(args.steps, ref)  # fail before training starts
-    if args.resume and args.checkpoint_dir is None:
-        raise ValueError("--resume needs --checkpoint-dir (the folder of latest.pt)")
     agent.train(args.steps, ref_point=ref, checkpoint_dir=args.checkpoint_dir, checkpoint_every=args.checkpoint_every,
                 resume=args.resume)
     front = np.array(agent.archive.evaluations)
@@ -82,13 +116,34 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _trained_on(ckpt: dict) -> str:
+    """The env id of a checkpoint read by ``read_checkpoint``; ``CheckpointError`` if the key is missing."""
+    from emos_plugin.persistence import CheckpointError
+
+    env = ckpt["init_args"].get("env_id") if isinstance(ckpt.get("init_args"), dict) else None
+    if not isinstance(env, str):
+        raise CheckpointError("checkpoint key init_args.env_id is missing")
+    return env
+
+
+def _population(ckpt: dict, members: str):
+    """``Population.from_checkpoint``, with a missing key of a (sealed but incomplete) checkpoint as one line."""
+    from emos_plugin.inference import Population
+    from emos_plugin.persistence import CheckpointError
+
+    try:
+        return Population.from_checkpoint(ckpt, members=members)
+    except (KeyError, IndexError) as err:
+        raise CheckpointError(f"checkpoint key {err} is missing or incomplete") from None
+
+
 def _checkpoint_env(path: str, env: str | None) -> tuple[dict, Path]:
     """Read a checkpoint for ``evaluate``/``run`` and check that it was trained on ``env``."""
     from emos_plugin.persistence import read_checkpoint, resolve_checkpoint
 
     ckpt_path = resolve_checkpoint(path)
     ckpt = read_checkpoint(ckpt_path)
-    trained_on = ckpt["init_args"]["env_id"]
+    trained_on = _trained_on(ckpt)
     if env is not None and env != trained_on:
         raise ValueError(f"{ckpt_path} was trained on {trained_on}, not {env}")
     return ckpt, ckpt_path
@@ -122,22 +177,21 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from morl_baselines.common.pareto import get_non_pareto_dominated_inds
 
     from emos_plugin.evaluation import evaluate_networks
-    from emos_plugin.inference import Population
     from emos_plugin.plotting import plot_fronts, write_front_csv
+    from emos_plugin.preflight import check_output_dir
 
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1; got {args.episodes}")
     ckpt, path = _checkpoint_env(args.checkpoint, args.env)
-    pop = Population.from_checkpoint(ckpt, members=args.members)
+    pop = _population(ckpt, args.members)
     ref = np.array(args.ref_point if args.ref_point is not None else [-100.0] * pop.reward_dim)
     if ref.shape != (pop.reward_dim,):
         raise ValueError(f"--ref-point must have {pop.reward_dim} values; got {ref.tolist()}")
+    out = check_output_dir(Path(args.out) if args.out else path.parent / "evaluate", "--out")
     returns = np.stack([evaluate_networks([m.network], pop.env_id, m.obs_stats, args.episodes, pop.gamma, args.seed)[0]
                         for m in pop.members])  # (P, E, m)
     evals = returns.mean(axis=1)
     front = evals[get_non_pareto_dominated_inds(evals)]
-    out = Path(args.out) if args.out else path.parent / "evaluate"
-    out.mkdir(parents=True, exist_ok=True)
     write_front_csv(front, out / "front.csv")
     stored = pop.evaluations[get_non_pareto_dominated_inds(pop.evaluations)]
     plot_fronts({"re-evaluated": front, "stored in checkpoint": stored}, out / "front.png",
@@ -205,19 +259,26 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     import mo_gymnasium as mo_gym
 
-    from emos_plugin.inference import Population, PopulationPolicy, parse_schedule, plot_rollout, rollout
+    from emos_plugin.inference import PopulationPolicy, check_weights, parse_schedule, plot_rollout, rollout
+    from emos_plugin.preflight import check_output_dir
 
     if args.max_steps is not None and args.max_steps < 1:
         raise ValueError(f"--max-steps must be >= 1; got {args.max_steps}")
     ckpt, path = _checkpoint_env(args.checkpoint, args.env)
-    pop = Population.from_checkpoint(ckpt, members=args.members)
+    pop = _population(ckpt, args.members)
     weights = parse_schedule(args.schedule) if args.schedule else args.weights
+    for step, w in getattr(weights, "breakpoints", []):  # every breakpoint, not only those an episode reaches
+        try:
+            check_weights(w, pop.reward_dim)
+        except ValueError as err:
+            raise ValueError(f"--schedule at step {step}: {err}") from None
     if weights is None and args.strategy in ("preference", "critic"):
         raise ValueError(f"--strategy {args.strategy} needs --weights or --schedule")
     policy = PopulationPolicy(pop, args.strategy, weights=weights, target=args.target, alpha=args.alpha,
                               min_dwell=args.min_dwell)
-    out = Path(args.out) if args.out else path.parent / "run"
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_output_dir(Path(args.out) if args.out else path.parent / "run", "--out")
+    if args.video:
+        check_output_dir(Path(args.video).parent, "--video (its folder)")
     render, video_error = False, None
     logging.getLogger("OpenGL").setLevel(logging.WARNING)
     if args.video:
@@ -247,7 +308,6 @@ def cmd_run(args: argparse.Namespace) -> int:
         import imageio.v2 as imageio
 
         video = Path(args.video)
-        video.parent.mkdir(parents=True, exist_ok=True)
         tmp = video.with_name(video.stem + ".tmp" + video.suffix)
         imageio.mimsave(tmp, result.frames, fps=env.metadata.get("render_fps", 30) if hasattr(env, "metadata") else 30)
         tmp.replace(video)
@@ -271,7 +331,9 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args) or 0)
-    except (ValueError, FileNotFoundError) as err:
+    except (ValueError, OSError) as err:  # bad input, unreadable checkpoints, unwritable outputs: one line
+        if args.verbose:
+            logger.exception("emos %s failed", args.command)
         parser.exit(2, f"emos: error: {err}\n")
 
 

@@ -30,6 +30,17 @@ def _check_int(name: str, value: int, low: int, high: int | None = None) -> None
         raise ValueError(f"{name} must be an integer {bound}; got {value!r}")
 
 
+def check_moppo_batch(num_envs: int, steps_per_iteration: int, num_minibatches: int) -> None:
+    """MOPPO splits its batch of ``num_envs * steps_per_iteration`` steps into ``num_minibatches``
+    minibatches of ``batch // num_minibatches`` steps: more minibatches than steps leaves minibatches
+    of 0 steps, which MOPPO cannot train on. Raises ``ValueError`` naming the rule."""
+    batch = int(num_envs) * int(steps_per_iteration)
+    if int(num_minibatches) > batch:
+        raise ValueError(f"num_minibatches must be <= num_envs x steps_per_iteration = {num_envs} x "
+                         f"{steps_per_iteration} = {batch} (MOPPO's minibatch size is the batch // num_minibatches, "
+                         f"which would be 0); got {num_minibatches}")
+
+
 @dataclass(frozen=True)
 class EMOSConfig:
     """EMOS hyperparameters; defaults are the thesis's final configuration (Table 6.1).

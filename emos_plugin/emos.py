@@ -24,7 +24,7 @@ from tqdm.auto import tqdm
 
 from emos_plugin import evolution as ev
 from emos_plugin import selection as sel
-from emos_plugin.config import EMOSConfig
+from emos_plugin.config import EMOSConfig, check_moppo_batch
 from emos_plugin.evaluation import ObservationStats, act, evaluate_networks, training_obs_stats
 from emos_plugin.weights import candidate_weights, warmup_weights
 
@@ -142,6 +142,7 @@ class EMOS(PGMORL):
                             ("num_minibatches", num_minibatches), ("update_epochs", update_epochs)):
             if int(value) != value or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1; got {value!r}")
+        check_moppo_batch(num_envs, steps_per_iteration, num_minibatches)
         if not 0.0 < gamma <= 1.0:
             raise ValueError(f"gamma must lie in (0, 1]; got {gamma!r}")
         if not 0.0 < delta_weight <= 1.0:

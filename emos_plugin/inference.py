@@ -303,8 +303,9 @@ class PopulationPolicy(MOPolicy):
         self.strategy = strategy
         self.schedule: Optional[Callable[[int], Any]] = weights if callable(weights) else None
         self.fixed_weights = None if weights is None or callable(weights) else check_weights(weights, m)
-        if self.schedule is not None:
-            check_weights(self.schedule(0), m)
+        if self.schedule is not None:  # a piecewise schedule is checked whole, before the first step
+            for _, w in getattr(self.schedule, "breakpoints", [(0, self.schedule(0))]):
+                check_weights(w, m)
         if target is None:
             self.target = sel.ideal_point(self.population.evaluations)
         else:

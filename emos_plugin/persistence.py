@@ -15,17 +15,29 @@ package versions. Restoring all of it makes a resumed run continue exactly as th
 uninterrupted one.
 
 Files are written atomically (temporary file in the same folder, fsync, ``os.replace``),
-so a kill at any moment leaves either the previous or the new checkpoint, never a torn one.
+so a kill at any moment leaves either the previous or the new checkpoint, never a torn one;
+temporary files of killed writes are removed by the next write or resume.
+
+Every file is sealed (issue 10): a ``seal`` entry holds a seal schema version and the sha256 of
+the payload and of its parts (:func:`seal`). Reading verifies it (:func:`verify_seal`) and
+restoring compares the payload's keys, tensor shapes and list lengths with ``state_dict`` of the
+freshly built EMOS it is restored into (:func:`check_structure`), so a damaged or hand-edited
+file is refused with one line naming the key, before anything is loaded or re-saved.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import fnmatch
+import hashlib
 import logging
 import os
 import pickle
+import pickletools
 import platform
 import random
+import re
+import zipfile
 from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Optional, Union
@@ -49,6 +61,10 @@ PathLike = Union[str, os.PathLike]
 _VERSIONED = ("emos-plugin", "morl-baselines", "mo-gymnasium", "gymnasium", "torch", "numpy", "mujoco")
 # Constructor arguments whose change makes a checkpoint unusable for a given EMOS instance.
 _STRUCTURAL = ("env_id", "pop_size", "num_envs", "net_arch", "steps_per_iteration")
+SEAL_KEY = "seal"
+SEAL_VERSION = 1  # schema of the seal (digest) around the payload; the payload's own is FORMAT_VERSION
+# Entries not compared with the reference structure: informational, or filled with defaults by torch.
+_UNCHECKED = ("versions", "timings", "members[*].optimizer.param_groups")
 
 
 class CheckpointError(ValueError):
@@ -285,11 +301,22 @@ def pooled_obs_stats(ckpt: dict) -> ObservationStats:
 
 
 def _check_fits(agent: "EMOS", ckpt: dict) -> None:
+    """The checkpoint was written by a run of the same sizes as ``agent``, with every key and shape of its state.
+
+    The reference structure is ``state_dict(agent)`` (nothing is hard-coded), compared by
+    :func:`check_structure`; raises :class:`CheckpointError` naming the argument or key that differs.
+    """
+    for key in ("init_args", "emos_config"):
+        if not isinstance(ckpt.get(key), dict):
+            raise CheckpointError(f"checkpoint key {key} is missing" if key not in ckpt else
+                                  f"checkpoint key {key}: expected a dict, found {_kind(ckpt[key])}")
     mine, theirs = init_args(agent), ckpt["init_args"]
     bad = [k for k in _STRUCTURAL if mine.get(k) != theirs.get(k)]
     if bad:
         raise CheckpointError("checkpoint does not fit this EMOS instance: " +
                               ", ".join(f"{k}={theirs.get(k)!r} (run: {mine.get(k)!r})" for k in bad))
+    older = isinstance(ckpt.get("format_version"), int) and ckpt["format_version"] < FORMAT_VERSION
+    check_structure(state_dict(agent), ckpt, allow_missing=older)
     other = [k for k in theirs if k not in _STRUCTURAL and k != "device" and mine.get(k) != theirs[k]]
     if agent.config.to_dict() != ckpt["emos_config"]:
         other.append("emos_config")
@@ -332,6 +359,152 @@ def restore_state(agent: "EMOS", ckpt: dict) -> None:
     restore_random_states(agent.np_random, ckpt["random"])
 
 
+# --------------------------------------------------------------------------- seal: digest and schema version
+def _feed(h: "hashlib._Hash", obj: Any) -> None:
+    """Feed a canonical encoding of a checkpoint value (types, keys in order, tensor dtype/shape/bytes) to ``h``."""
+    if isinstance(obj, th.Tensor):
+        t = obj.detach().cpu().contiguous()
+        h.update(f"T{t.dtype}{tuple(t.shape)}".encode())
+        h.update(t.reshape(-1).view(th.uint8).numpy().tobytes())
+    elif isinstance(obj, dict):
+        h.update(f"d{len(obj)}".encode())
+        for k, v in obj.items():
+            _feed(h, k)
+            _feed(h, v)
+    elif isinstance(obj, (list, tuple)):
+        h.update(f"{'l' if isinstance(obj, list) else 't'}{len(obj)}".encode())
+        for v in obj:
+            _feed(h, v)
+    elif isinstance(obj, str):
+        data = obj.encode()
+        h.update(f"s{len(data)}:".encode() + data)
+    elif isinstance(obj, bool) or obj is None:
+        h.update(f"b{obj!r}".encode())
+    elif isinstance(obj, int):
+        h.update(f"i{obj};".encode())
+    elif isinstance(obj, float):
+        h.update(f"f{obj.hex()};".encode())
+    else:
+        h.update(f"o{type(obj).__name__}:{obj!r};".encode())
+
+
+def _digest(obj: Any) -> str:
+    h = hashlib.sha256()
+    _feed(h, obj)
+    return h.hexdigest()
+
+
+def _parts(payload: dict) -> dict[str, str]:
+    """sha256 of every top-level entry of ``payload``, and of every child of a top-level dict or list.
+
+    The finer map lets a damaged file be reported by the entry that changed (e.g. ``members[1]``).
+    """
+    out = {}
+    for key, value in payload.items():
+        if key == SEAL_KEY:
+            continue
+        if isinstance(value, dict) and value:
+            out.update({f"{key}.{k}": _digest(v) for k, v in value.items()})
+        elif isinstance(value, (list, tuple)) and value:
+            out.update({f"{key}[{i}]": _digest(v) for i, v in enumerate(value)})
+        else:
+            out[str(key)] = _digest(value)
+    return out
+
+
+def seal(payload: dict) -> dict:
+    """``payload`` with a ``seal`` entry: seal schema version, sha256 of the whole payload and of its parts.
+
+    :func:`verify_seal` recomputes them when the file is read, so any change of the payload after
+    it was written (a flipped byte in a tensor, an edited value, a removed key) is detected.
+    """
+    parts = _parts(payload)
+    return {**payload, SEAL_KEY: {"schema_version": SEAL_VERSION, "algorithm": "sha256",
+                                  "digest": _digest(parts), "parts": parts}}
+
+
+def verify_seal(ckpt: dict, where: PathLike = "checkpoint") -> dict:
+    """Check and remove the ``seal`` of a checkpoint read from ``where``; returns the payload.
+
+    Raises :class:`CheckpointError` (one line naming the first entries that differ) if the payload
+    does not match its digest. A checkpoint written before checkpoints were sealed is returned with
+    a warning: its contents cannot be verified.
+    """
+    payload = {k: v for k, v in ckpt.items() if k != SEAL_KEY}
+    info = ckpt.get(SEAL_KEY)
+    if info is None:
+        logger.warning("%s has no digest (written by an emos-plugin without checkpoint seals): its contents "
+                       "cannot be verified", where)
+        return payload
+    if not isinstance(info, dict) or not isinstance(info.get("parts"), dict) or "digest" not in info:
+        raise CheckpointError(f"{where} is damaged: its seal (digest) is unreadable; not loaded")
+    if info.get("schema_version", 0) > SEAL_VERSION or info.get("algorithm") != "sha256":
+        raise CheckpointError(f"{where} has seal schema {info.get('schema_version')!r} ({info.get('algorithm')!r}); "
+                              f"this emos-plugin reads sha256 seals up to schema {SEAL_VERSION} (upgrade emos-plugin)")
+    stored, parts = info["parts"], _parts(payload)
+    if stored == parts and info["digest"] == _digest(parts):
+        return payload
+    bad = [k for k in parts if stored.get(k) != parts[k]] + [f"{k} (missing)" for k in stored if k not in parts]
+    shown = ", ".join(bad[:3]) + (f" and {len(bad) - 3} more" if len(bad) > 3 else "")
+    raise CheckpointError(f"{where} is damaged: the contents of {shown or 'its seal'} differ from the digest written "
+                          f"with the file; not loaded (resume from another copy or start a new run)")
+
+
+# --------------------------------------------------------------------------- structure check
+def _shape(t: th.Tensor) -> str:
+    return "(" + ", ".join(str(d) for d in t.shape) + ")"
+
+
+def _kind(obj: Any) -> str:
+    if isinstance(obj, th.Tensor):
+        return f"a tensor of shape {_shape(obj)}"
+    return {dict: "a dict", list: "a list", tuple: "a list", str: "a string", bool: "a bool", int: "a number",
+            float: "a number", type(None): "None"}.get(type(obj), f"a {type(obj).__name__}")
+
+
+def check_structure(expected: Any, actual: Any, path: str = "", *, allow_missing: bool = False) -> None:
+    """Compare a checkpoint's nested structure with a reference (``state_dict`` of a fresh, same-sized EMOS).
+
+    Dicts must hold every key of the reference (extra keys are allowed), tensors must have the
+    reference's shape and dtype, lists the reference's length (an empty reference list, e.g. the
+    archive of a fresh run, and a ``None`` reference accept anything), plain values the same kind.
+    ``allow_missing`` accepts missing keys (a file of an older format, whose restore handles them).
+    Paths matching :data:`_UNCHECKED` are skipped.
+
+    Raises:
+        CheckpointError: one line naming the first key that differs.
+    """
+    pattern = re.sub(r"\[\d+\]", "[*]", path)
+    if expected is None or any(fnmatch.fnmatchcase(pattern, p) for p in _UNCHECKED):
+        return
+    where = path or "the checkpoint"
+    if isinstance(expected, th.Tensor):
+        if not isinstance(actual, th.Tensor) or actual.shape != expected.shape or actual.dtype != expected.dtype:
+            found = f"{_kind(actual)}" + (f" ({actual.dtype})" if isinstance(actual, th.Tensor) else "")
+            raise CheckpointError(f"checkpoint key {where}: expected a tensor of shape {_shape(expected)} "
+                                  f"({expected.dtype}), found {found}")
+    elif isinstance(expected, dict):
+        if not isinstance(actual, dict):
+            raise CheckpointError(f"checkpoint key {where}: expected a dict, found {_kind(actual)}")
+        for key, value in expected.items():
+            sub = f"{path}.{key}" if path else str(key)
+            if key not in actual:
+                if allow_missing:
+                    logger.debug("checkpoint of an older format lacks %s", sub)
+                    continue
+                raise CheckpointError(f"checkpoint key {sub} is missing")
+            check_structure(value, actual[key], sub, allow_missing=allow_missing)
+    elif isinstance(expected, (list, tuple)):
+        if not isinstance(actual, (list, tuple)):
+            raise CheckpointError(f"checkpoint key {where}: expected a list, found {_kind(actual)}")
+        if expected and len(actual) != len(expected):
+            raise CheckpointError(f"checkpoint key {where}: expected {len(expected)} entries, found {len(actual)}")
+        for i, (e, a) in enumerate(zip(expected, actual)):
+            check_structure(e, a, f"{path}[{i}]", allow_missing=allow_missing)
+    elif _kind(expected) != _kind(actual):
+        raise CheckpointError(f"checkpoint key {where}: expected {_kind(expected)}, found {_kind(actual)}")
+
+
 # --------------------------------------------------------------------------- files
 def resolve_checkpoint(path: PathLike) -> Path:
     """A checkpoint file, or ``latest.pt`` inside a checkpoint folder; ``FileNotFoundError`` if none."""
@@ -343,11 +516,59 @@ def resolve_checkpoint(path: PathLike) -> Path:
     return p
 
 
+def _temporary(path: Path, pid: int) -> Path:
+    return path.with_name(f".{path.name}.{pid}.tmp")
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
+
+
+def remove_stale_temporaries(path: PathLike) -> list[Path]:
+    """Delete the temporary files (``.NAME.<pid>.tmp``) that killed writes of ``path`` left behind; returns them.
+
+    A temporary file belongs to a dead write when its process no longer exists or is this one (a
+    reused pid); one of another live process is kept.
+    """
+    path = Path(path)
+    removed = []
+    pattern = re.compile(rf"^\.{re.escape(path.name)}\.(\d+)\.tmp$")
+    try:
+        names = os.listdir(path.parent)
+    except OSError:  # no folder yet: nothing to clean
+        return removed
+    for name in names:
+        match = pattern.match(name)
+        if not match:
+            continue
+        pid = int(match.group(1))
+        if pid != os.getpid() and _pid_alive(pid):
+            continue
+        try:
+            (path.parent / name).unlink()
+            removed.append(path.parent / name)
+        except FileNotFoundError:
+            pass
+    if removed:
+        logger.info("removed %d temporary file(s) of interrupted checkpoint writes in %s", len(removed), path.parent)
+    return removed
+
+
 def atomic_torch_save(obj: Any, path: PathLike) -> Path:
-    """``torch.save`` to a temporary file in the same folder, fsync, then ``os.replace`` onto ``path``."""
+    """``torch.save`` to a temporary file in the same folder, fsync, then ``os.replace`` onto ``path``.
+
+    Temporary files of earlier writes that were killed are removed first (:func:`remove_stale_temporaries`).
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    remove_stale_temporaries(path)
+    tmp = _temporary(path, os.getpid())
     try:
         with open(tmp, "wb") as f:
             th.save(obj, f)
@@ -369,38 +590,95 @@ def atomic_torch_save(obj: Any, path: PathLike) -> Path:
 
 
 def save_checkpoint(agent: "EMOS", path: PathLike) -> Path:
-    """Write ``agent``'s full state to ``path`` atomically; returns the path."""
-    return atomic_torch_save(state_dict(agent), path)
+    """Write ``agent``'s full state, sealed with its digest (:func:`seal`), to ``path`` atomically; returns the path."""
+    return atomic_torch_save(seal(state_dict(agent)), path)
+
+
+_CODE_OPS = {"GLOBAL", "STACK_GLOBAL", "INST", "OBJ", "REDUCE", "NEWOBJ", "NEWOBJ_EX", "BUILD"}
+
+
+def _pickle_kind(data: bytes) -> str:
+    """What a pickle holds: ``code`` (it imports or calls Python objects), ``plain`` or ``damaged`` (not a pickle)."""
+    try:
+        ops = {op.name for op, _, _ in pickletools.genops(data)}
+    except Exception:  # genops raises ValueError and others on garbage
+        return "damaged"
+    return "code" if ops & _CODE_OPS else "plain"
+
+
+def _pickle_bytes(p: Path) -> bytes:
+    """The pickle of a torch file: ``*/data.pkl`` of its zip archive, or the whole file."""
+    if zipfile.is_zipfile(p):
+        with zipfile.ZipFile(p) as z:
+            name = next((n for n in z.namelist() if n.endswith("/data.pkl") or n == "data.pkl"), None)
+            if name is None:
+                return b""
+            return z.read(name)
+    return p.read_bytes()
+
+
+def _not_a_checkpoint(p: Path, detail: str) -> CheckpointError:
+    return CheckpointError(f"{p} is not an emos-plugin checkpoint, or it is damaged ({detail}); not loaded")
+
+
+def _first_line(err: BaseException) -> str:
+    text = str(err).strip()
+    return f"{type(err).__name__}: {text.splitlines()[0]}" if text else type(err).__name__
 
 
 def read_checkpoint(path: PathLike) -> dict:
-    """Read a checkpoint with ``torch.load(weights_only=True)``.
+    """Read a checkpoint with ``torch.load(weights_only=True)`` and verify its seal; returns the payload.
 
     Raises:
         FileNotFoundError: nothing at ``path``.
         UnsafeCheckpointError: the file would unpickle Python objects (it is not loaded).
-        CheckpointError: the file is not an emos-plugin checkpoint or of a newer format.
+        CheckpointError: the file is not an emos-plugin checkpoint, is damaged (unreadable, or its
+            contents differ from the digest written with it) or of a newer format; one line.
     """
     p = resolve_checkpoint(path)
     try:
         ckpt = th.load(p, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as err:
+        try:
+            kind = _pickle_kind(_pickle_bytes(p))
+        except Exception as inner:  # a damaged zip archive (bad CRC, truncated)
+            raise _not_a_checkpoint(p, _first_line(inner)) from None
+        if kind != "code":
+            raise _not_a_checkpoint(p, "not a readable torch file") from None
         raise UnsafeCheckpointError(
             f"refusing to load {p}: it would unpickle Python objects, which can run arbitrary code. "
             f"emos-plugin checkpoints hold only tensors and plain values (torch.load weights_only=True). "
             f"Detail: {str(err).splitlines()[0]}") from None
-    except (RuntimeError, EOFError, OSError) as err:
-        raise CheckpointError(f"cannot read {p} as a torch checkpoint: {err}") from None
+    except Exception as err:  # torch raises RuntimeError, EOFError, OSError, ValueError, ... on damaged files
+        raise _not_a_checkpoint(p, _first_line(err)) from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{p} is not an emos-plugin checkpoint (no format tag {CHECKPOINT_FORMAT!r})")
-    if ckpt.get("format_version", 0) > FORMAT_VERSION:
-        raise CheckpointError(f"{p} has checkpoint format {ckpt['format_version']}; this emos-plugin reads up to "
+    version = ckpt.get("format_version", 0)
+    if not isinstance(version, int):
+        raise CheckpointError(f"{p} is damaged: format_version is {_kind(version)}")
+    if version > FORMAT_VERSION:
+        raise CheckpointError(f"{p} has checkpoint format {version}; this emos-plugin reads up to "
                               f"{FORMAT_VERSION} (upgrade emos-plugin)")
+    ckpt = verify_seal(ckpt, p)
     mine = package_versions()
-    diff = {k: (v, mine.get(k)) for k, v in ckpt.get("versions", {}).items() if mine.get(k) != v}
+    versions = ckpt.get("versions") if isinstance(ckpt.get("versions"), dict) else {}
+    diff = {k: (v, mine.get(k)) for k, v in versions.items() if mine.get(k) != v}
     if diff:
         logger.info("checkpoint %s was written with other package versions (saved, installed): %s", p, diff)
     return ckpt
+
+
+def describe_checkpoint(path: PathLike) -> str:
+    """One line on the checkpoint at ``path``: env, global step, generation (or why it cannot be read)."""
+    try:
+        ckpt = read_checkpoint(path)
+        env = ckpt["init_args"]["env_id"]
+        prog = ckpt["progress"]
+        return f"env {env}, step {int(prog['global_step']):,}, generation {int(prog['generation'])}"
+    except (CheckpointError, FileNotFoundError) as err:
+        return f"unreadable: {err}"
+    except (KeyError, TypeError, ValueError) as err:
+        return f"unreadable: missing or bad key {err}"
 
 
 def load_checkpoint(path: PathLike, **overrides: Any) -> "EMOS":
@@ -413,14 +691,20 @@ def load_checkpoint(path: PathLike, **overrides: Any) -> "EMOS":
     from emos_plugin.emos import EMOS
 
     ckpt = read_checkpoint(path)
+    for key in ("init_args", "emos_config"):
+        if not isinstance(ckpt.get(key), dict):
+            raise CheckpointError(f"checkpoint key {key} is missing or not a dict")
     known = {f.name for f in dataclasses.fields(EMOSConfig)}
     config = {k: v for k, v in ckpt["emos_config"].items() if k in known and k != "pop_size"}
     dropped = set(ckpt["emos_config"]) - known
     if dropped:
         logger.warning("ignoring EMOS parameters unknown to this version: %s", sorted(dropped))
     kwargs = {**ckpt["init_args"], "log": False, **config, **overrides}
-    kwargs["origin"] = np.asarray(kwargs["origin"], dtype=np.float64)
-    agent = EMOS(**kwargs)
+    kwargs["origin"] = np.asarray(kwargs.get("origin"), dtype=np.float64) if kwargs.get("origin") is not None else None
+    try:
+        agent = EMOS(**kwargs)
+    except TypeError as err:  # missing or unknown constructor arguments in init_args
+        raise CheckpointError(f"checkpoint key init_args does not fit EMOS: {err}") from None
     restore_state(agent, ckpt)
     return agent
 
@@ -455,11 +739,15 @@ def resume_into(agent: "EMOS", resume: Union[bool, PathLike, None], checkpoint_d
     fresh); a path continues from that file or folder and must exist; False/None does nothing.
     """
     if resume is None or resume is False:
+        if checkpoint_dir is not None and (Path(checkpoint_dir) / LATEST).is_file():
+            logger.warning("%s will be replaced by this new run (it holds: %s); resume=True would continue it",
+                           Path(checkpoint_dir) / LATEST, describe_checkpoint(checkpoint_dir))
         return False
     if resume is True:
         if checkpoint_dir is None:
             raise ValueError("resume=True needs checkpoint_dir (or pass the checkpoint path as resume)")
         path = Path(checkpoint_dir) / LATEST
+        remove_stale_temporaries(path)
         if not path.is_file():
             logger.info("no checkpoint in %s yet; starting a fresh run", checkpoint_dir)
             return False
