@@ -452,7 +452,7 @@ def verify_seal(ckpt: dict, where: PathLike = "checkpoint") -> dict:
 
 # --------------------------------------------------------------------------- structure check
 def _shape(t: th.Tensor) -> str:
-    return "(" + ", ".join(str(d) for d in t.shape) + ")"
+    return str(tuple(t.shape))
 
 
 def _kind(obj: Any) -> str:

@@ -27,6 +27,8 @@ from emos_plugin import EMOS, EMOSConfig
     ({"num_eval_episodes": 0}, r"num_eval_episodes must be an integer >= 1"),
     ({"mutation": 0.1}, r"unknown EMOS parameter\(s\) \['mutation'\]"),
     ({"steps_per_iteration": 0}, r"steps_per_iteration must be an integer >= 1"),
+    ({"num_envs": 1, "steps_per_iteration": 16, "num_minibatches": 32},
+     r"num_minibatches must be <= num_envs x steps_per_iteration = 1 x 16 = 16 \(MOPPO's minibatch size"),
     ({"gamma": 1.5}, r"gamma must lie in \(0, 1\]"),
     ({"origin": np.zeros(3)}, r"origin must have length 2"),
     ({"wandb_mode": "cloud"}, r"wandb_mode must be one of"),
@@ -77,6 +79,14 @@ def test_train_rejects_bad_ref_point_and_small_budget(tiny_kwargs):
     with pytest.raises(ValueError, match="ref_point is required"):
         agent.train(need)
     assert agent.global_step == 0  # nothing trained
+
+
+def test_moppo_batch_rule_on_its_own():
+    from emos_plugin.config import check_moppo_batch
+
+    check_moppo_batch(2, 8, 16)  # minibatches of one step work
+    with pytest.raises(ValueError, match="num_minibatches must be <= num_envs x steps_per_iteration = 2 x 8 = 16"):
+        check_moppo_batch(2, 8, 17)
 
 
 def test_config_is_validated_on_its_own():

@@ -55,3 +55,69 @@ def test_env_protocol_presets():
     assert p.ref_point == (-100.0, -100.0) and p.gamma == 0.99 and p.num_episodes == 5
     assert p.num_eum_weights == 50 and p.num_conditioned_weights == 100 and p.thesis_curves == "hopper"
     assert resolve_env("mo-hopper-v4").ref_point == (-100.0, -100.0, -100.0)
+
+
+# ------------------------------------------------------------------ issue 10: the whole grid is checked before the first run
+def _needs_highway(**kwargs):
+    raise ModuleNotFoundError("No module named 'highway_env'", name="highway_env")
+
+
+@pytest.mark.parametrize("extra, needle", [
+    (["--set", "emos.novelty_kk=3"], "unknown parameter 'novelty_kk' of emos (--set emos.novelty_kk); allowed: "
+                                     "adaptive_mutation, adaptive_novelty,"),
+    (["--set", "emos.train.epochs=3"], "unknown train setting 'train.epochs' of emos (--set emos.train.epochs); "
+                                       "allowed: none"),
+    (["--set", "emos.bench.speed=3"], "unknown bench setting 'bench.speed' of emos (--set emos.bench.speed); "
+                                      "allowed: nominal_steps_per_second"),
+    (["--set", "emos.seed=3"], "unknown parameter 'seed' of emos"),  # set by the runner itself
+    (["--set", "emos.novelty_k=0"], "emos: novelty_k must be an integer >= 1; got 0"),
+    (["--set", "emos.num_minibatches=9000"], "emos: num_minibatches must be <= num_envs x steps_per_iteration = "
+                                             "2 x 64 = 128"),
+])
+def test_every_set_key_of_the_grid_is_checked_before_the_first_run(tmp_path, capsys, extra, needle):
+    # pgmorl runs first in the grid: a bad emos key must be refused before it starts
+    argv = ["--algos", "pgmorl", "emos", "--envs", "mo-hopper-2d-v4", "--steps", "10", "--preset", "tiny", *extra]
+    with pytest.raises(SystemExit) as exc:
+        main(_run_args(tmp_path, *argv))
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and needle in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "r").exists()
+
+
+def test_set_keys_of_other_algorithms_are_checked_against_their_signatures(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main(_run_args(tmp_path, "--algos", "capql", "gpi-ls", "--envs", "mo-hopper-2d-v4", "--steps", "10",
+                       "--set", "gpi-ls.train.timesteps_per_iter=20", "--set", "capql.lr=3"))
+    err = capsys.readouterr().err
+    assert "unknown parameter 'lr' of capql (--set capql.lr); allowed: alpha, batch_size," in err
+
+
+def test_every_preset_and_variant_of_the_config_is_valid():
+    from benchmarks.config import ALGORITHMS, load_toml, validate_spec
+
+    cfg = load_toml("algorithms")
+    for preset in [None, *cfg["presets"]]:
+        for algo in ALGORITHMS:
+            validate_spec(resolve_algo(algo, preset))
+        for variant, body in cfg["variants"].items():
+            validate_spec(resolve_algo(f"{body['base']}@{variant}", preset))
+
+
+def test_results_folder_is_checked_before_any_run(tmp_path, capsys):
+    (tmp_path / "r").write_text("a file")
+    with pytest.raises(SystemExit) as exc:
+        main(_run_args(tmp_path, "--algos", "emos", "--envs", "mo-hopper-2d-v4", "--steps", "10", "--preset", "tiny"))
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "--out " in err and "cannot create the folder: a file of that name exists" in err
+
+
+def test_missing_extra_of_an_env_names_the_pip_command(tmp_path, capsys):
+    import gymnasium as gym
+
+    if "emos-test-needs-highway-v0" not in gym.registry:
+        gym.register("emos-test-needs-highway-v0", entry_point=_needs_highway)
+    with pytest.raises(SystemExit) as exc:
+        main(_run_args(tmp_path, "--algos", "emos", "--envs", "emos-test-needs-highway-v0", "--steps", "10"))
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and 'in --envs needs a package that is not installed' in err
+    assert 'pip install "mo-gymnasium[highway]"' in err and not (tmp_path / "r").exists()

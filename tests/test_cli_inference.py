@@ -78,6 +78,25 @@ def test_run_bad_arguments(checkpoint, tmp_path, capsys, argv, message):
     assert err.value.code == 2 and message in capsys.readouterr().err
 
 
+def test_run_checks_the_whole_schedule_before_the_first_step(checkpoint, tmp_path, capsys):
+    _, ckpt_dir = checkpoint
+    with pytest.raises(SystemExit) as err:
+        main(["run", str(ckpt_dir), "--schedule", "0:1,0;100:0.5", "--out", str(tmp_path / "r")])
+    msg = capsys.readouterr().err
+    assert err.value.code == 2 and "--schedule at step 100: weights must have length 2" in msg
+    assert not (tmp_path / "r").exists()  # nothing ran
+
+
+@pytest.mark.parametrize("command", [["evaluate"], ["run", "--weights", "0.5,0.5"]])
+def test_unwritable_out_is_one_line_before_the_work(checkpoint, tmp_path, capsys, command):
+    _, ckpt_dir = checkpoint
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(SystemExit) as err:
+        main([command[0], str(ckpt_dir), *command[1:], "--out", str(tmp_path / "file" / "out")])
+    msg = capsys.readouterr().err
+    assert err.value.code == 2 and "--out " in msg and "Not a directory" in msg and len(msg.strip().splitlines()) == 1
+
+
 @pytest.mark.parametrize("command", [["evaluate"], ["run", "--weights", "0.5,0.5"]])
 def test_missing_checkpoint(tmp_path, capsys, command):
     with pytest.raises(SystemExit) as err:

@@ -187,6 +187,7 @@ def test_each_member_sees_its_own_observation_transform():
     (dict(weights=(0.5, 0.6)), "weights must sum to 1"),
     (dict(weights=(1.5, -0.5)), ">= 0"),
     (dict(weights=lambda t: (1.0, 1.0)), "weights must sum to 1"),
+    (dict(weights=piecewise_schedule([(0, (1, 0)), (100, (0.5, 0.3, 0.2))])), "weights must have length 2"),
     (dict(min_dwell=0), "min_dwell must be an integer >= 1"),
     (dict(alpha=1.5), "alpha must lie in"),
     (dict(target=(1, 2, 3)), "target must have length 2"),
