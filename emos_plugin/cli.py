@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from pathlib import Path
 
@@ -70,7 +71,6 @@ def check_checkpoint_dir(folder: Path, env: str, resume: bool, overwrite: bool) 
 def cmd_train(args: argparse.Namespace) -> int:
     from emos_plugin import EMOS
     from emos_plugin.plotting import objective_names, plot_fronts, write_front_csv
-
     from emos_plugin.preflight import check_env_id, check_output_dir
 
     need = args.warmup_iterations * args.pop_size * args.num_envs * args.steps_per_iteration
@@ -84,7 +84,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     check_env_id(args.env, "--env")  # before any folder is created
     # every output location is created and test-written before anything trains
     out = check_output_dir(args.out, "--out")
-    if args.wandb_mode != "disabled":
+    if (args.wandb_mode or os.environ.get("WANDB_MODE") or "offline") != "disabled":
         check_output_dir(out / "wandb", "--out (its wandb folder)")
     if args.checkpoint_dir is not None:
         check_checkpoint_dir(check_output_dir(args.checkpoint_dir, "--checkpoint-dir"), args.env, args.resume,

@@ -31,9 +31,12 @@ def _check_int(name: str, value: int, low: int, high: int | None = None) -> None
 
 
 def check_moppo_batch(num_envs: int, steps_per_iteration: int, num_minibatches: int) -> None:
-    """MOPPO splits its batch of ``num_envs * steps_per_iteration`` steps into ``num_minibatches``
-    minibatches of ``batch // num_minibatches`` steps: more minibatches than steps leaves minibatches
-    of 0 steps, which MOPPO cannot train on. Raises ``ValueError`` naming the rule."""
+    """Refuse MOPPO settings whose minibatches would be empty (``ValueError`` naming the rule).
+
+    MOPPO splits its batch of ``num_envs * steps_per_iteration`` steps into minibatches of
+    ``batch // num_minibatches`` steps; more minibatches than steps gives minibatches of 0 steps,
+    on which MOPPO's update loop fails (``range() arg 3 must not be zero``).
+    """
     batch = int(num_envs) * int(steps_per_iteration)
     if int(num_minibatches) > batch:
         raise ValueError(f"num_minibatches must be <= num_envs x steps_per_iteration = {num_envs} x "

@@ -316,7 +316,11 @@ def _check_fits(agent: "EMOS", ckpt: dict) -> None:
         raise CheckpointError("checkpoint does not fit this EMOS instance: " +
                               ", ".join(f"{k}={theirs.get(k)!r} (run: {mine.get(k)!r})" for k in bad))
     older = isinstance(ckpt.get("format_version"), int) and ckpt["format_version"] < FORMAT_VERSION
-    check_structure(state_dict(agent), ckpt, allow_missing=older)
+    reference = state_dict(agent)
+    check_structure(reference, ckpt, allow_missing=older)
+    # a fresh run has no archive to compare with; its networks have the members' architecture
+    for i, entry in enumerate(ckpt["archive"]):
+        check_structure({"network": reference["members"][0]["network"]}, entry, f"archive[{i}]")
     other = [k for k in theirs if k not in _STRUCTURAL and k != "device" and mine.get(k) != theirs[k]]
     if agent.config.to_dict() != ckpt["emos_config"]:
         other.append("emos_config")

@@ -128,6 +128,8 @@ def resealed(path, edit):
      r"checkpoint key members\[0\]\.network\.actor_mean\.0\.weight: expected a tensor of shape \(64, 11\) "
      r"\(torch.float32\), found a tensor of shape \(7, 3\)"),
     (lambda c: c["env_statistics"].pop(), r"checkpoint key env_statistics: expected 2 entries, found 1"),
+    (lambda c: c["archive"][-1]["network"].__setitem__("critic.2.bias", torch.zeros(5)),
+     r"checkpoint key archive\[\d+\]\.network\.critic\.2\.bias: expected a tensor of shape \(64,\)"),
     (lambda c: c["env_statistics"][0].__setitem__("obs_mean", [0.0] * 11),
      r"checkpoint key env_statistics\[0\]\.obs_mean: expected a tensor of shape \(11,\) \(torch.float64\), found a list"),
     (lambda c: c["progress"].__setitem__("global_step", "many"),
