@@ -21,14 +21,15 @@ def _records(out):
 
 def test_failed_run_is_recorded_and_the_grid_goes_on(tmp_path):
     out = tmp_path / "res"
-    rc = main(["run", "--algos", "emos", "capql", "--seeds", "0", "--out", str(out), "--set", "emos.num_parents=1",
-               *TINY])
+    # a valid setting that fails only when the run starts (bad keys and values are refused before the grid)
+    rc = main(["run", "--algos", "emos", "capql", "--seeds", "0", "--out", str(out), "--set",
+               "emos.warmup_iterations=1000", *TINY])
     assert rc == 1  # a failed run makes the command fail, after the whole grid ran
     recs = _records(out)
     status = {r["task"]["algo"]["algo"]: r["status"] for r in recs.values()}
     assert status == {"emos": "failed", "capql": "finished"}
     failed = next(r for r in recs.values() if r["status"] == "failed")
-    assert "num_parents" in failed["error"]
+    assert "below EMOS's warm-up" in failed["error"]
     runs = pd.read_csv(out / "runs.csv")
     assert set(runs["status"]) == {"failed", "finished"} and runs["error"].notna().sum() == 1
     ev = pd.read_csv(out / "evaluations.csv")
