@@ -7,7 +7,7 @@ import logging
 import sys
 from pathlib import Path
 
-from benchmarks.config import parse_overrides, parse_protocol, resolve_algo, resolve_env
+from benchmarks.config import parse_overrides, parse_protocol, resolve_algo, resolve_env, validate_spec
 from benchmarks.registry import algorithm_names
 
 logger = logging.getLogger("benchmarks")
@@ -83,6 +83,8 @@ def build_tasks(args: argparse.Namespace, command: str = "") -> list:
     if bad:
         raise ValueError(f"--set names unknown algorithm(s) {bad}; known: {algorithm_names()}")
     specs = [resolve_algo(a, args.preset, overrides) for a in dict.fromkeys(args.algos)]
+    for spec in specs:  # every key of the grid, before the first run
+        validate_spec(spec, overrides)
     envs = [resolve_env(e, args.ref_point, protocol=parse_protocol(args.protocol)) for e in dict.fromkeys(args.envs)]
     if args.eval_every_steps is None and args.eval_every_seconds is None:
         if args.steps is not None:
@@ -108,7 +110,12 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     if args.address and args.backend != "ray":
         raise ValueError("--address needs --backend ray")
-    tasks = build_tasks(args, args.command_line)
+    from emos_plugin.preflight import check_output_dir
+
+    tasks = build_tasks(args, args.command_line)  # env ids and every setting of the grid are checked first
+    check_output_dir(args.out, "--out")
+    if tasks and tasks[0].wandb_mode != "disabled":
+        check_output_dir(Path(args.out) / "wandb", "--out (its wandb folder)")
     if tasks and tasks[0].code["dirty"]:
         logger.warning("the work tree has uncommitted changes: run ids carry %s", tasks[0].code["tag"])
     store = ResultsStore(args.out)
