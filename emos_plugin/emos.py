@@ -15,7 +15,6 @@ import mo_gymnasium as mo_gym
 import numpy as np
 import torch as th
 from morl_baselines.common.evaluation import log_all_multi_policy_metrics
-from morl_baselines.common.pareto import ParetoArchive
 from morl_baselines.common.performance_indicators import sparsity
 from morl_baselines.multi_policy.pgmorl.pgmorl import PGMORL
 from morl_baselines.single_policy.ser.mo_ppo import MOPPO
