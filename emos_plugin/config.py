@@ -76,6 +76,8 @@ class EMOSConfig:
         selection_scale: "range" puts every objective on [0, 1] by its range over the archive and
             the population before regret and uncertainty are taken (default); "raw" uses the raw
             returns (thesis).
+        fitness_scale: "raw" takes the fitness's sum of returns and novelty on raw returns (thesis);
+            "range" on the selection's common scale, so novelty is not drowned by the returns' units.
         uncertainty_mode: "objectives" (variance across objectives, thesis) or "episodes"
             (variance across evaluation episodes, averaged over objectives).
         weight_strategy: weight of each MOPPO update: "random" draws a candidate of
@@ -118,6 +120,7 @@ class EMOSConfig:
     protect_updated: bool = True
     regret_reference: str = "ideal"
     selection_scale: str = "range"
+    fitness_scale: str = "raw"
     uncertainty_mode: str = "objectives"
     weight_strategy: str = "keep"
     member_normalizers: bool = True
@@ -147,6 +150,7 @@ class EMOSConfig:
         _check_choice("novelty_neighbours", self.novelty_neighbours, NOVELTY_NEIGHBOURS)
         _check_choice("weight_strategy", self.weight_strategy, WEIGHT_STRATEGIES)
         _check_choice("selection_scale", self.selection_scale, SELECTION_SCALES)
+        _check_choice("fitness_scale", self.fitness_scale, SELECTION_SCALES)
         _check_choice("crossover_mode", self.crossover_mode, CROSSOVER_MODES)
         _check_choice("child_weight", self.child_weight, CHILD_WEIGHTS)
         _check_int("child_finetune_iterations", self.child_finetune_iterations, 0)

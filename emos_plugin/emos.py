@@ -374,20 +374,36 @@ class EMOS(PGMORL):
         return w, (front[i], front[j])
 
     def compute_fitness(self, total_timesteps: int) -> np.ndarray:
-        """Novelty, novelty weight and fitness of every member (4.3); updates ``fitness_values``."""
+        """Novelty, novelty weight and fitness of every member (4.3); updates ``fitness_values``.
+
+        With ``fitness_scale="range"`` returns and novelty are taken on the selection's common
+        scale (each objective over its range in the archive and population), else on raw returns.
+        """
         cfg = self.config
+        ranges = sel.objective_ranges(np.vstack([self.evaluations, *self.archive.evaluations])) \
+            if cfg.fitness_scale == "range" else None
+        scale = (lambda x: np.asarray(x, dtype=np.float64)) if ranges is None else (lambda x: sel.rescale(x, ranges))
+        e = scale(self.evaluations)
         if cfg.novelty_neighbours == "population":
-            nov = ev.novelty(self.evaluations, cfg.novelty_k)
+            nov = ev.novelty(e, cfg.novelty_k)
         else:
             pool = list(self.archive.evaluations)
             if cfg.novelty_neighbours == "both":
                 pool += list(self.evaluations)
-            nov = ev.novelty(self.evaluations, cfg.novelty_k, np.array(pool))
+            nov = ev.novelty(e, cfg.novelty_k, scale(np.array(pool)))
         omega = ev.novelty_weight(self.global_step, total_timesteps, cfg.novelty_scale) if cfg.adaptive_novelty \
             else cfg.novelty_weight
         self.novelty_values, self.omega = nov, omega
-        self.fitness_values = ev.fitness(self.evaluations, nov, omega)
+        self.fitness_values = ev.fitness(e, nov, omega)
+        # the adaptive mutation rate base / (1 + fitness) keeps the thesis's raw-return fitness
+        self.mutation_fitness = self.fitness_values if ranges is None else \
+            ev.fitness(self.evaluations, ev.novelty(self.evaluations, cfg.novelty_k), omega)
         return self.fitness_values
+
+    def _mutation_fitness(self) -> np.ndarray:
+        """Raw-return fitness of the members for the adaptive mutation rate (``fitness_values`` on raw returns)."""
+        f = getattr(self, "mutation_fitness", None)
+        return self.fitness_values if f is None or len(f) != len(self.fitness_values) else f
 
     def _parent_pair(self, parents: np.ndarray, target: Optional[tuple]) -> np.ndarray:
         """The two parents of a child, the one its parameters (and statistics) mainly come from first."""
@@ -433,7 +449,7 @@ class EMOS(PGMORL):
                 child, info = ev.recombine(a, b, rate_x, rng)
             # Fitness of the child before it is evaluated: its parents' mean (the thesis's code uses
             # the fitness of the slot; the child is not yet evaluated there either).
-            rate = ev.mutation_rate(float(np.mean(self.fitness_values[pair])), cfg.base_mutation_rate) \
+            rate = ev.mutation_rate(float(np.mean(self._mutation_fitness()[pair])), cfg.base_mutation_rate) \
                 if cfg.adaptive_mutation else cfg.base_mutation_rate
             child = ev.mutate(child, rate, rng)
             source = int(pair[0] if info["clone_of"] is None else pair[info["clone_of"]])

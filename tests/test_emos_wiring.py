@@ -394,3 +394,24 @@ def test_checkpoint_keeps_member_state(tmp_path):
     assert loaded.children == agent.children
     for i in range(agent.pop_size):  # each member's frozen view, hence its evaluation, survives the round trip
         assert np.array_equal(agent.member_obs_stats(i).mean, loaded.member_obs_stats(i).mean)
+
+
+def test_scaled_fitness_lets_novelty_count():
+    raw = _warmed(seed=17)
+    scaled = _warmed(seed=17, fitness_scale="range")
+    for a in (raw, scaled):  # a knee cluster and one extreme member (speed only) with the smallest sum
+        a.evaluations = np.array([[200.0, 220.0], [205.0, 215.0], [198.0, 225.0], [230.0, 40.0]])
+        a.archive.evaluations = [e.copy() for e in a.evaluations]
+        a.archive.individuals = a.archive.individuals[:1] * 4
+        a.compute_fitness(a.global_step)  # at the end of a run: omega = 0.8 exp(-1) = 0.294
+    # raw: knee ~ 0.706 * 420 + 0.294 * 65 = 316, extreme ~ 0.706 * 270 + 0.294 * 182 = 244: the extreme
+    # is the weakest and is replaced by a clone of the knee, which is how the population collapses
+    assert int(np.argmin(raw.fitness_values)) == 3
+    # on [0, 1]^2 the extreme's novelty (~1.4 against ~0.6) outweighs its sum
+    ranges = sel.objective_ranges(scaled.evaluations)
+    e = sel.rescale(scaled.evaluations, ranges)
+    nov = np.array([np.sort(np.linalg.norm(e - e[i], axis=1))[1:4].mean() for i in range(4)])
+    w = scaled.omega
+    assert np.allclose(scaled.fitness_values, (1 - w) * e.sum(axis=1) + w * nov)
+    assert int(np.argmin(scaled.fitness_values)) != 3
+    assert np.allclose(scaled.mutation_fitness, raw.fitness_values)  # mutation keeps the raw-return fitness
