@@ -37,7 +37,7 @@ def _run_rows(records: list[dict]) -> list[dict]:
                      "range": s.get("population_range"), "dominated": s.get("children_dominated_share"),
                      "children": s.get("children"), "train_steps": r.get("train_steps", r.get("global_step")),
                      "eval_steps": r.get("eval_steps", s.get("eval_steps")), "sps": r.get("steps_per_second"),
-                     "train_seconds": r.get("train_seconds"), "commit": r.get("commit")})
+                     "train_seconds": r.get("train_seconds"), "code": (r.get("code") or {}).get("tag")})
     return rows
 
 

@@ -73,6 +73,7 @@ class ArchivedPolicy:
     action_low: Optional[np.ndarray] = None
     action_high: Optional[np.ndarray] = None
     reward_scale: Optional[np.ndarray] = None  # (m,) normalized-to-raw reward factors of its training statistics
+    eval_seed: Optional[int] = None  # reset seed of episode 0 of the evaluation that archived it
 
     def eval(self, obs: np.ndarray, w: Optional[np.ndarray] = None) -> np.ndarray:
         """Action (float32 array) for one raw observation, clipped to the action bounds as in training."""
@@ -320,7 +321,7 @@ class EMOS(PGMORL):
             self.eval_seeds[i] = seed
             agent = self.agents[i]
             policy = ArchivedPolicy(agent.networks, stats[row], agent.np_weights.copy(), self.global_step, i, self.gamma,
-                                    np.asarray(space.low), np.asarray(space.high), norms[row].reward_scale())
+                                    np.asarray(space.low), np.asarray(space.high), norms[row].reward_scale(), seed)
             self.archive.add(policy, self.evaluations[i].copy())
         self.timings["eval"] += time.perf_counter() - t0
         return self.evaluations[members]

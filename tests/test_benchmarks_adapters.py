@@ -26,7 +26,7 @@ def final_candidates(algo: str, adapter, env) -> list:
     a = adapter.agent
     if algo == "emos":
         return ([_mlp_policy(p.network, p.obs_stats) for p in a.archive.individuals]
-                + [_mlp_policy(m.networks, training_obs_stats(a.env)) for m in a.agents])
+                + [_mlp_policy(m.networks, a.normalizers[i].obs_stats()) for i, m in enumerate(a.agents)])
     if algo.startswith("pgmorl"):
         return ([_mlp_policy(p.networks, p.bench_obs_stats) for p in a.archive.individuals]
                 + [_mlp_policy(m.networks, training_obs_stats(a.env)) for m in a.agents])
@@ -82,9 +82,12 @@ def test_recorded_front_and_step_counters_are_real(algo, monkeypatch, traced):
     protocol_ids = traced["protocol"]
     own_eval_ids = set(ledger.steps) - train_ids - protocol_ids
     assert rec["train_steps"] == ledger.total(train_ids) >= STEPS * 0.8
-    # the algorithm's own counter (the budget's) also counts vector envs' autoreset calls, which are no steps
+    # PGMORL's own counter (the budget's) also counts vector envs' autoreset calls, which are no steps;
+    # EMOS counts the real steps of its sub-environments
     assert rec["global_step"] >= rec["train_steps"]
-    if not hasattr(adapter, "train_env"):
+    if algo == "emos":
+        assert rec["global_step"] == rec["train_steps"]
+    elif not hasattr(adapter, "train_env"):
         assert rec["global_step"] > rec["train_steps"]
     assert rec["eval_steps"] == ledger.total(own_eval_ids)
     assert rec["benchmark_eval_steps"] == ledger.total(protocol_ids) > 0
@@ -116,7 +119,7 @@ def test_own_evaluation_uses_frozen_statistics(algo, traced):
     assert np.abs(frozen - raw).max() > 1e-3  # the two evaluations differ on these policies
     # what entered the archive is the frozen-statistics evaluation of the archived policy, not the raw one
     if algo == "emos":
-        seeds = [(a.seed or 0) + 10_000 * (g + 1) for g in range(a.generation + 1)]
+        seeds = sorted({int(ind.eval_seed) for ind in a.archive.individuals})  # each archived with its seed
         episodes = a.config.num_eval_episodes
     else:
         seeds = [(a.seed or 0) + 10_000 * k for k in range(1, a.frozen_eval_calls + 1)]
