@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from emos_plugin.config import PRESETS
+
 logger = logging.getLogger("emos_plugin")
 
 
@@ -27,6 +29,8 @@ def add_train_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--ref-point", type=_float_list, default=None,
                    help="hypervolume reference point, e.g. '-100,-100' (default: -100 per objective)")
     p.add_argument("--pop-size", type=int, default=4)
+    p.add_argument("--preset", choices=list(PRESETS), default="default",
+                   help="named EMOS configuration: default, thesis, or independent (the control)")
     p.add_argument("--num-envs", type=int, default=4)
     p.add_argument("--steps-per-iteration", type=int, default=2048)
     p.add_argument("--warmup-iterations", type=int, default=80)
@@ -93,7 +97,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                  steps_per_iteration=args.steps_per_iteration, warmup_iterations=args.warmup_iterations,
                  evolutionary_iterations=args.evolutionary_iterations, gamma=args.gamma,
                  log=args.wandb_mode != "disabled", wandb_mode=args.wandb_mode, wandb_dir=str(out),
-                 project_name=args.project, progress_bar=not args.no_progress)
+                 project_name=args.project, progress_bar=not args.no_progress, preset=args.preset)
     ref = np.array(args.ref_point if args.ref_point is not None else [-100.0] * agent.reward_dim)
     agent.check_train_args(args.steps, ref)  # fail before training starts
     agent.train(args.steps, ref_point=ref, checkpoint_dir=args.checkpoint_dir, checkpoint_every=args.checkpoint_every,
@@ -106,7 +110,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     from morl_baselines.common.performance_indicators import cardinality, expected_utility, hypervolume, sparsity
     from morl_baselines.common.weights import equally_spaced_weights
 
-    summary = {"env": args.env, "seed": args.seed, "global_step": agent.global_step, "generations": agent.generation,
+    summary = {"env": args.env, "seed": args.seed, "preset": agent.preset, "global_step": agent.global_step,
+               "eval_steps": agent.eval_steps, "generations": agent.generation,
+               "children_dominated_share": agent.children_dominated_share(),
                "hypervolume": hypervolume(ref, list(front)), "sparsity": sparsity(list(front)),
                "eum": expected_utility(list(front), equally_spaced_weights(agent.reward_dim, 50)),
                "cardinality": cardinality(list(front)), "front": front.tolist(),

@@ -16,9 +16,16 @@ TINY = dict(num_envs=2, steps_per_iteration=128, warmup_iterations=1, evolutiona
 
 
 def tiny_budget(agent, generations: int) -> int:
-    """Steps for the warm-up plus ``generations`` generations of a TINY agent."""
+    """Steps for the warm-up plus ``generations`` generations of a TINY agent (children's fine-tuning included).
+
+    An upper bound: ``global_step`` counts real env steps, a little fewer than the vector steps.
+    """
     batch = agent.num_envs * agent.steps_per_iteration
-    return agent.warmup_steps_needed() + generations * batch * agent.evolutionary_iterations * agent.config.num_updates
+    cfg = agent.config
+    per_generation = agent.evolutionary_iterations * cfg.num_updates
+    if cfg.evolution:
+        per_generation += cfg.child_finetune_iterations * cfg.num_offspring
+    return agent.warmup_steps_needed() + generations * batch * per_generation
 
 
 @pytest.fixture

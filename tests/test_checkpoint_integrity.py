@@ -67,7 +67,7 @@ def test_checkpoint_carries_a_seal_that_verifies(ckpt_dir):
     assert seal["schema_version"] == P.SEAL_VERSION and seal["algorithm"] == "sha256" and len(seal["digest"]) == 64
     assert "members[0]" in seal["parts"] and "init_args.env_id" in seal["parts"]
     payload = P.read_checkpoint(ckpt_dir)
-    assert "seal" not in payload and payload["progress"]["global_step"] == 3 * 2 * 64
+    assert "seal" not in payload and 0 < payload["progress"]["global_step"] <= 3 * 2 * 64  # real env steps
 
 
 def test_flipped_tensor_bytes_are_detected_and_never_resaved(copy_of):
@@ -172,7 +172,7 @@ def test_unsealed_checkpoint_of_an_older_version_loads_with_a_warning(copy_of, c
     torch.save(ckpt, path)
     with caplog.at_level(logging.WARNING, logger="emos_plugin.persistence"):
         loaded = EMOS.load(path)
-    assert loaded.global_step == 3 * 2 * 64
+    assert loaded.global_step == ckpt["progress"]["global_step"] > 0
     assert "has no digest" in caplog.text
 
 
@@ -215,7 +215,8 @@ def test_library_warns_before_replacing_a_checkpoint(copy_of, caplog):
     agent = EMOS("mo-hopper-2d-v4", **KW)
     with caplog.at_level(logging.WARNING, logger="emos_plugin.persistence"):
         assert P.resume_into(agent, False, copy_of) is False
-    assert "will be replaced by this new run" in caplog.text and "step 384, generation 0" in caplog.text
+    step = P.read_checkpoint(copy_of)["progress"]["global_step"]
+    assert "will be replaced by this new run" in caplog.text and f"step {step:,}, generation 0" in caplog.text
 
 
 def test_seal_verifies_a_copy_and_detects_any_changed_value():

@@ -14,14 +14,16 @@ TINY = ["--num-envs", "2", "--steps-per-iteration", "128", "--warmup-iterations"
 
 def test_train_writes_front_and_summary(tmp_path):
     out = tmp_path / "run"
-    rc = main(["train", "--env", "mo-hopper-2d-v4", "--steps", str(1024 + 2 * 256), "--out", str(out),
+    # warm-up 4 x 256, then 2 generations of (1 update + 1 child fine-tune) x 256 steps
+    rc = main(["train", "--env", "mo-hopper-2d-v4", "--steps", str(1024 + 2 * 512), "--out", str(out),
                "--wandb-mode", "offline", *TINY])
     assert rc == 0
     assert (out / "front.png").stat().st_size > 1000
     rows = list(csv.reader(open(out / "front.csv")))
     assert rows[0] == ["objective_1", "objective_2"] and len(rows) > 1
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["generations"] == 2 and summary["global_step"] == 1536
+    assert summary["generations"] == 2 and 1600 < summary["global_step"] <= 2048  # real env steps
+    assert summary["eval_steps"] > 0 and summary["preset"] == "default"
     assert np.isfinite(summary["hypervolume"]) and summary["cardinality"] == len(rows) - 1
     assert list((out / "wandb").glob("offline-run-*"))
 

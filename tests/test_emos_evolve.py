@@ -24,7 +24,9 @@ def population(tiny_kwargs):
 
 def test_crossover_child_replaces_weakest(population):
     agent = population
-    agent.config = type(agent.config)(**{**agent.config.to_dict(), "recombination_rate": 1.0})
+    # the thesis's crossover of any two parents (the default crosses only relatives)
+    agent.config = type(agent.config)(**{**agent.config.to_dict(), "recombination_rate": 1.0, "crossover_mode": "any",
+                                         "child_weight": "slot"})
     before = [_vec(a) for a in agent.agents]
     rng = copy.deepcopy(agent.np_random)
     step = agent.evolve()

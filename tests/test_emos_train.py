@@ -45,7 +45,7 @@ def test_end_to_end_archive_and_offline_wandb(env_id, tmp_path, tiny_kwargs):
     front = np.array(agent.archive.evaluations)
     assert front.shape[1] == agent.reward_dim and np.isfinite(front).all()
     assert all(isinstance(p, ArchivedPolicy) for p in agent.archive.individuals)
-    assert agent.generation == 2 and agent.global_step == tiny_budget(agent, 2)
+    assert agent.generation == 2 and 0.8 * tiny_budget(agent, 2) < agent.global_step <= tiny_budget(agent, 2)
     runs = list(Path(tmp_path, "wandb").glob("offline-run-*"))
     assert len(runs) == 1 and list(runs[0].glob("*.wandb"))
     assert np.isfinite(agent.fitness_values).all()

@@ -13,7 +13,8 @@ from emos_plugin.evaluation import evaluate_networks
 from emos_plugin.inference import PopulationPolicy
 
 KW = dict(seed=0, pop_size=3, num_envs=2, steps_per_iteration=64, warmup_iterations=2, evolutionary_iterations=1,
-          num_minibatches=2, update_epochs=1, gamma=0.99, log=False, progress_bar=False, num_eval_episodes=2)
+          num_minibatches=2, update_epochs=1, gamma=0.99, log=False, progress_bar=False, num_eval_episodes=2,
+          child_finetune_iterations=0)
 REF = np.array([-100.0, -100.0])
 
 
@@ -166,10 +167,11 @@ def test_resume_after_crash_equals_uninterrupted_run(tmp_path, crash_at, uninter
 
     resumed = EMOS("mo-hopper-2d-v4", **KW)
     resumed.train(total, ref_point=REF, checkpoint_dir=tmp_path, resume=True)
-    assert (resumed.global_step, resumed.generation) == (reference.global_step, reference.generation) == (total, 3)
+    assert (resumed.global_step, resumed.generation) == (reference.global_step, reference.generation)
+    assert reference.generation == 3 and reference.global_step <= total  # real env steps: within the budget
     assert all(torch.equal(a, b) for a, b in zip(params(reference), params(resumed)))
     assert np.array_equal(reference.evaluations, resumed.evaluations)
     assert np.array_equal(np.array(reference.archive.evaluations), np.array(resumed.archive.evaluations))
     assert [h["global_step"] for h in resumed.history] == [h["global_step"] for h in reference.history]
     final = P.read_checkpoint(tmp_path)  # the final checkpoint is the finished run
-    assert final["progress"]["global_step"] == total and final["progress"]["generation"] == 3
+    assert final["progress"]["global_step"] == reference.global_step and final["progress"]["generation"] == 3
