@@ -17,6 +17,11 @@ TINY = ["--env", "mo-hopper-2d-v4", "--num-envs", "2", "--steps-per-iteration", 
 WARMUP = 4 * 2 * 128  # pop_size 4 x num_envs x steps_per_iteration
 
 
+def within_budget(step: int, budget: int) -> bool:
+    """Real env steps: within the budget, short of it by at most the autoreset steps of a vector env."""
+    return 0.8 * budget < step <= budget
+
+
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
     """A tiny run interrupted after one generation (budget reached), then resumed to two."""
@@ -25,7 +30,7 @@ def checkpoint(tmp_path_factory):
     assert main(["train", *TINY, "--steps", str(WARMUP + 256), "--out", str(root / "a"),
                  "--checkpoint-dir", str(ckpt_dir)]) == 0
     first = torch.load(ckpt_dir / "latest.pt", weights_only=True)["progress"]
-    assert (first["global_step"], first["generation"]) == (WARMUP + 256, 1)
+    assert first["generation"] == 1 and WARMUP < first["global_step"] <= WARMUP + 256  # real env steps
     assert main(["train", *TINY, "--steps", str(WARMUP + 512), "--out", str(root / "b"),
                  "--checkpoint-dir", str(ckpt_dir), "--resume"]) == 0
     return root, ckpt_dir
@@ -34,7 +39,7 @@ def checkpoint(tmp_path_factory):
 def test_train_resume_continues_from_checkpoint(checkpoint):
     root, ckpt_dir = checkpoint
     summary = json.loads((root / "b" / "summary.json").read_text())
-    assert summary["global_step"] == WARMUP + 512 and summary["generations"] == 2
+    assert within_budget(summary["global_step"], WARMUP + 512) and summary["generations"] == 2
     ckpt = torch.load(ckpt_dir / "latest.pt", weights_only=True)
     assert ckpt["progress"]["generation"] == 2 and len(ckpt["history"]) == 4  # phase 0, phase 1, generations 1-2
 
