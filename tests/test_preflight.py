@@ -5,6 +5,7 @@ import os
 
 import gymnasium as gym
 import pytest
+import torch
 
 from emos_plugin import preflight
 from emos_plugin.cli import main
@@ -117,7 +118,8 @@ def test_existing_checkpoint_is_refused_without_resume_or_overwrite(existing, tm
     before = latest.read_bytes()
     err = fails(["train", *TINY, "--steps", str(WARMUP), "--out", str(tmp_path / "o"),
                  "--checkpoint-dir", str(existing / "ck")], capsys)
-    assert "--checkpoint-dir" in err and "already holds a checkpoint (env mo-hopper-2d-v4, step 1,024, generation 0)" in err
+    step = torch.load(latest, weights_only=True)["progress"]["global_step"]  # real env steps of the warm-up
+    assert "--checkpoint-dir" in err and f"already holds a checkpoint (env mo-hopper-2d-v4, step {step:,}, generation 0)" in err
     assert "--resume" in err and "--overwrite" in err
     assert latest.read_bytes() == before
 
