@@ -22,6 +22,7 @@ from benchmarks.store import atomic_write_text
 from benchmarks.tables import mean_ci
 
 CONTROL = "MOPPO-indep"
+THESIS = "EMOS[thesis]"
 PROTOCOL = "frozen-obs"
 
 
@@ -83,18 +84,20 @@ def env_section(rows: list[dict], env: str, order: list[str]) -> str:
             _cell([x[0] for x in rng], 1), _cell([x[1] for x in rng], 1),
             _cell([r["dominated"] for r in rs], 2), _cell([r["train_steps"] for r in rs], 0),
             _cell([r["eval_steps"] for r in rs], 0), _cell([r["sps"] for r in rs], 0)]) + " |")
-    ctrl = {r["seed"]: r for r in g if r["label"] == CONTROL}
-    if ctrl:
-        out += ["", f"Paired with the control ({CONTROL}) on the same seeds: ratio of mean hypervolumes with "
-                    "Fieller's 95% interval, mean EUM difference with a 95% t interval; \"not established\" where "
-                    "the interval includes 1 (ratio) or 0 (difference).", "",
-                "| configuration | HV / control HV | EUM - control EUM |", "|---|---|---|"]
+    for ref in (CONTROL, THESIS):
+        base = {r["seed"]: r for r in g if r["label"] == ref}
+        if not base:
+            continue
+        out += ["", f"Paired with {ref} on the same seeds: ratio of mean hypervolumes with Fieller's 95% interval, "
+                    "mean EUM difference with a 95% t interval; \"not established\" where the interval includes 1 "
+                    "(ratio) or 0 (difference).", "",
+                f"| configuration | HV / {ref} HV | EUM - {ref} EUM |", "|---|---|---|"]
         for lab in labels:
-            if lab == CONTROL:
+            if lab == ref or (ref == THESIS and lab == CONTROL):
                 continue
             rs = {r["seed"]: r for r in g if r["label"] == lab}
-            hv = paired({s: r["hv"] for s, r in rs.items()}, {s: r["hv"] for s, r in ctrl.items()}, "hypervolume")
-            eum = paired({s: r["eum"] for s, r in rs.items()}, {s: r["eum"] for s, r in ctrl.items()}, "eum")
+            hv = paired({s: r["hv"] for s, r in rs.items()}, {s: r["hv"] for s, r in base.items()}, "hypervolume")
+            eum = paired({s: r["eum"] for s, r in rs.items()}, {s: r["eum"] for s, r in base.items()}, "eum")
             out.append(f"| {lab} | {hv} | {eum} |")
     return "\n".join(out)
 
