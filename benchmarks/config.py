@@ -126,7 +126,7 @@ def resolve_algo(name: str, preset: str | None = None, overrides: dict | None = 
     return AlgoSpec(base, variant, merged, train, bench)
 
 
-# What the adapters of benchmarks/algorithms.py pass themselves (a --set of these would clash) and
+# What the adapters of benchmarks/adapters/ pass themselves (a --set of these would clash) and
 # the settings they read from [ALGO.bench]; everything else of the constructor/train() is settable.
 _SET_BY_ADAPTER = {
     "emos": {"params": {"env_id", "env", "seed", "gamma", "log", "progress_bar"}, "train": None},
@@ -138,11 +138,21 @@ _SET_BY_ADAPTER = {
                "train": {"total_timesteps", "eval_env", "ref_point", "num_eval_weights_for_eval",
                          "num_eval_episodes_for_front", "num_eval_weights_for_front", "weight_selection_algo",
                          "checkpoints", "eval_freq", "eval_mo_freq"}},
+    "morld": {"params": {"env", "gamma", "log", "seed", "device"}, "train": None},
 }
+# Algorithms whose adapter builds the class of another (and takes the same keys).
+_SAME_KEYS_AS = {"moppo-indep": "emos", "pgmorl-frozen": "pgmorl"}
+# Adapter settings ([ALGO.bench]): the schedules' speed estimate; PGMORL's origin mode and PGMORL-frozen's
+# own evaluation.
 BENCH_KEYS = ("nominal_steps_per_second",)
+_BENCH_KEYS_OF = {"pgmorl": BENCH_KEYS + ("origin", "eval_episodes", "deterministic_eval")}
 
 
 def _algorithm_class(algo: str) -> type:
+    algo = _SAME_KEYS_AS.get(algo, algo)
+    if algo == "morld":
+        from morl_baselines.multi_policy.morld.morld import MORLD
+        return MORLD
     if algo == "emos":
         from emos_plugin import EMOS
         return EMOS
@@ -173,13 +183,14 @@ def _named_parameters(func_of: type, method: str) -> set[str]:
 
 def allowed_keys(algo: str) -> dict[str, set[str]]:
     """Settable keys of ``algo``: constructor arguments, ``train`` arguments and ``bench`` settings."""
-    cls, fixed = _algorithm_class(algo), _SET_BY_ADAPTER[algo]
+    base = _SAME_KEYS_AS.get(algo, algo)
+    cls, fixed = _algorithm_class(base), _SET_BY_ADAPTER[base]
     params = _named_parameters(cls, "__init__") - fixed["params"]
-    if algo == "emos":
+    if base == "emos":
         from emos_plugin.config import EMOSConfig
         params |= {f.name for f in fields(EMOSConfig)}
     train = set() if fixed["train"] is None else _named_parameters(cls, "train") - fixed["train"]
-    return {"params": params, "train": train, "bench": set(BENCH_KEYS)}
+    return {"params": params, "train": train, "bench": set(_BENCH_KEYS_OF.get(base, BENCH_KEYS))}
 
 
 def _flat_keys(tree: dict, prefix: str = "") -> list[str]:
@@ -212,7 +223,7 @@ def validate_spec(spec: AlgoSpec, overrides: dict | None = None) -> None:
             label = "parameter" if section == "params" else f"{section} setting"
             keys = ", ".join(sorted(allowed[section])) or f"none (the {spec.algo} adapter takes no {section} settings)"
             raise ValueError(f"unknown {label} {shown!r} of {spec.key} ({where}); allowed: {keys}")
-    if spec.algo in ("emos", "pgmorl"):
+    if _SAME_KEYS_AS.get(spec.algo, spec.algo) in ("emos", "pgmorl"):
         _check_moppo_values(spec)
 
 
@@ -225,7 +236,7 @@ def _check_moppo_values(spec: AlgoSpec) -> None:
     defaults = {k: p.default for k, p in inspect.signature(_algorithm_class(spec.algo).__init__).parameters.items()}
     value = {k: spec.params.get(k, defaults.get(k)) for k in ("num_envs", "steps_per_iteration", "num_minibatches")}
     try:
-        if spec.algo == "emos":
+        if _SAME_KEYS_AS.get(spec.algo, spec.algo) == "emos":
             config_keys = {f.name for f in fields(EMOSConfig)}
             EMOSConfig(**{"pop_size": spec.params.get("pop_size", defaults["pop_size"]),
                           **{k: v for k, v in spec.params.items() if k in config_keys}})

@@ -93,11 +93,12 @@ def test_set_keys_of_other_algorithms_are_checked_against_their_signatures(tmp_p
 
 
 def test_every_preset_and_variant_of_the_config_is_valid():
-    from benchmarks.config import ALGORITHMS, load_toml, validate_spec
+    from benchmarks.config import load_toml, validate_spec
+    from benchmarks.registry import algorithm_names
 
     cfg = load_toml("algorithms")
     for preset in [None, *cfg["presets"]]:
-        for algo in ALGORITHMS:
+        for algo in algorithm_names():
             validate_spec(resolve_algo(algo, preset))
         for variant, body in cfg["variants"].items():
             validate_spec(resolve_algo(f"{body['base']}@{variant}", preset))
