@@ -1,4 +1,4 @@
-"""Command line: ``python -m benchmarks run ...`` and ``python -m benchmarks report DIR``."""
+"""Command line: ``python -m benchmarks run ...``, ``report DIR``, ``ablation DIR`` and ``tune ...``."""
 
 from __future__ import annotations
 
@@ -164,6 +164,84 @@ def cmd_ablation(args: argparse.Namespace) -> int:
     return 0
 
 
+def add_tune_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("tune", help="Optuna study over EMOS's parameters (thesis 6.1.2); resumable from its storage",
+                       description="Each trial is one benchmark run (the protocol of `run`) with parameters drawn "
+                                   "from the search space; its value is the final hypervolume, its intermediate "
+                                   "hypervolumes feed a median pruner. Re-running the same command continues the "
+                                   "study (trials a killed run left running are failed and retried). At the end the "
+                                   "best parameters are printed and written as the runner variant "
+                                   "emos@tuned-ENV (configs/tuned.toml).")
+    p.add_argument("--algo", default="emos", choices=["emos"], help="algorithm to tune (EMOS)")
+    p.add_argument("--env", required=True, metavar="ENV_ID", help="continuous-action MO-Gymnasium env id")
+    p.add_argument("--trials", type=_positive(int), default=None,
+                   help="(required unless --report) trials to have done (complete, pruned or failed), counting those already in the study")
+    budget = p.add_mutually_exclusive_group()
+    budget.add_argument("--steps", type=_positive(int), help="budget of every trial: environment steps")
+    budget.add_argument("--minutes", type=_positive(float), help="budget of every trial: training minutes")
+    p.add_argument("--storage", required=True, metavar="URL", help="Optuna storage, e.g. sqlite:///benchmarks/tuning/emos-hopper.db")
+    p.add_argument("--study-name", default=None, help="default: ALGO-ENV-BUDGET[-PRESET]")
+    p.add_argument("--sampler", choices=["tpe", "grid"], default="tpe",
+                   help="tpe (Bayesian optimisation) or grid (the space file's grid values)")
+    p.add_argument("--space", default=None, metavar="FILE", help="search-space TOML (default: configs/tune_space.toml)")
+    p.add_argument("--preset", default=None, help="hyperparameter preset of configs/algorithms.toml (e.g. laptop)")
+    p.add_argument("--seed", type=int, default=0, help="seed of every trial's run and of the sampler")
+    p.add_argument("--workers", type=_positive(int), default=1,
+                   help="processes running trials at once on the same storage (default 1)")
+    p.add_argument("--startup-trials", type=_positive(int), default=None,
+                   help="random trials before TPE and the pruner act (default: trials // 3, 2 to 10)")
+    p.add_argument("--ref-point", nargs="+", type=float, default=None, help="hypervolume reference point")
+    p.add_argument("--protocol", dest="protocol", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a protocol setting of configs/envs.toml (repeatable)")
+    p.add_argument("--eval-points", type=_positive(int), default=DEFAULT_EVAL_POINTS,
+                   help=f"intermediate evaluations per trial, the pruner's steps (default {DEFAULT_EVAL_POINTS})")
+    p.add_argument("--report", action="store_true", help="run no trial: report the study and write its variant")
+    p.add_argument("--report-dir", default=None, help="also write trials.md and Optuna's figures there")
+    p.add_argument("--variant", default=None, help="name of the written runner variant (default: tuned-ENV)")
+    p.add_argument("--variant-file", default=None, help="variants file (default: configs/tuned.toml)")
+    p.set_defaults(func=cmd_tune)
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    """Validate everything, then run (or only report) the study; print the best trial."""
+    from benchmarks import tune
+    from benchmarks.provenance import code_version
+    from benchmarks.space import grid_space, load_space
+
+    if args.steps is None and args.minutes is None:
+        raise ValueError("tune needs a budget: --steps S or --minutes M")
+    if args.trials is None and not args.report:
+        raise ValueError("tune needs --trials N (or --report)")
+    space = load_space(args.space, args.algo)
+    if args.sampler == "grid":
+        grid_space(space)
+    base = resolve_algo(args.algo, args.preset)
+    validate_spec(base)
+    env = resolve_env(args.env, args.ref_point, protocol=parse_protocol(args.protocol))
+    budget_tag = f"steps{args.steps}" if args.steps is not None else f"min{args.minutes:g}"
+    name = args.study_name or "-".join([args.algo, args.env, budget_tag] + ([args.preset] if args.preset else []))
+    settings = tune.study_settings(args.algo, args.env, budget_tag, args.preset, args.seed, space, args.sampler)
+    tune.check_storage(args.storage)
+    if args.report:
+        study = tune.load_study_for_report(args.storage, name)
+    else:
+        every_steps = max(1, args.steps // args.eval_points) if args.steps else None
+        every_s = args.minutes * 60 / args.eval_points if args.minutes else None
+        objective = tune.Objective(base=base, env=env, space=tuple(space), seed=args.seed, steps=args.steps,
+                                   minutes=args.minutes, eval_every_steps=every_steps, eval_every_seconds=every_s,
+                                   command=args.command_line, code=code_version())
+        study = tune.run_study(args.storage, name, objective, settings, args.trials, args.workers, args.startup_trials)
+    print(tune.best_text(study))
+    if any(t.state.name == "COMPLETE" for t in study.trials):
+        variant = args.variant or f"tuned-{args.env}"
+        path = tune.write_variant(study, variant, args.storage, args.command_line,
+                                  Path(args.variant_file) if args.variant_file else tune.TUNED_FILE, args.algo)
+        print(f"\nbest parameters written as --algos {args.algo}@{variant} to {path}")
+    if args.report_dir:
+        print(f"report: {tune.write_report(study, Path(args.report_dir))}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__)
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -171,6 +249,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_run_parser(sub)
     add_report_parser(sub)
     add_ablation_parser(sub)
+    add_tune_parser(sub)
     return parser
 
 

@@ -95,13 +95,27 @@ def _section(cfg: dict, algo: str, preset: str | None, seen: tuple = ()) -> dict
     return merged
 
 
+def tuned_variants(config_dir: Path | None = None, defined: dict | None = None) -> dict:
+    """``[variants]`` of configs/tuned.toml (written by ``python -m benchmarks tune``); {} if absent.
+
+    A name that configs/algorithms.toml also defines is refused (``ValueError``)."""
+    path = (config_dir or CONFIG_DIR) / "tuned.toml"
+    if not path.exists():
+        return {}
+    variants = load_toml("tuned", config_dir).get("variants", {})
+    clash = sorted(set(variants) & set(defined or {}))
+    if clash:
+        raise ValueError(f"{path}: variant(s) {clash} are also defined in configs/algorithms.toml; rename one")
+    return variants
+
+
 def resolve_algo(name: str, preset: str | None = None, overrides: dict | None = None,
                  config_dir: Path | None = None) -> AlgoSpec:
     """Resolve an algorithm name of :mod:`benchmarks.registry` or ``BASE@VARIANT`` into an :class:`AlgoSpec`."""
     from benchmarks.registry import algorithm_names
 
     cfg = load_toml("algorithms", config_dir)
-    variants = cfg.get("variants", {})
+    variants = {**tuned_variants(config_dir, cfg.get("variants", {})), **cfg.get("variants", {})}
     base, _, variant = name.partition("@")
     known = algorithm_names()
     if base not in known:

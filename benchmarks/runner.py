@@ -10,6 +10,7 @@ import time
 import traceback
 from dataclasses import asdict, dataclass, field
 from functools import partial
+from typing import Callable
 
 import mo_gymnasium as mo_gym
 import numpy as np
@@ -88,11 +89,19 @@ def _load() -> float:
         return float("nan")
 
 
+class RunStopped(Exception):
+    """Raised by the evaluator when its ``on_eval`` hook asks to stop the run (e.g. a pruned sweep trial)."""
+
+
+# on_eval(rows) -> True to stop the run; called after every intermediate (not the final) evaluation.
+EvalHook = Callable[[list], bool]
+
+
 class Evaluator:
     """Budget clock + evaluation schedule. Training time excludes the time spent evaluating."""
 
-    def __init__(self, task: RunTask, adapter, wandb_run=None):
-        self.task, self.adapter, self.wandb_run = task, adapter, wandb_run
+    def __init__(self, task: RunTask, adapter, wandb_run=None, on_eval: EvalHook | None = None):
+        self.task, self.adapter, self.wandb_run, self.on_eval = task, adapter, wandb_run, on_eval
         self.pool = EnvPool(partial(mo_gym.make, task.env.env_id))
         self.t0 = time.perf_counter()
         self.eval_seconds = 0.0
@@ -199,8 +208,9 @@ def pin_threads() -> None:
     th.set_num_threads(1)
 
 
-def run_one(task: RunTask) -> dict:
-    """Run ``task``; always returns a record (status "finished" or "failed" with the error), never raises."""
+def run_one(task: RunTask, on_eval: EvalHook | None = None) -> dict:
+    """Run ``task``; always returns a record (status "finished", "failed" with the error, or "stopped" when
+    ``on_eval`` stopped it), never raises."""
     from benchmarks.adapters import make_adapter
 
     pin_threads()
@@ -216,7 +226,7 @@ def run_one(task: RunTask) -> dict:
         seed_everything(task.seed)
         adapter = make_adapter(task.algo, task.env, task.seed)
         total = adapter.total_steps(task.steps, task.minutes)
-        evaluator = Evaluator(task, adapter, run)
+        evaluator = Evaluator(task, adapter, run, on_eval)
         adapter.train(total, evaluator)
         train_s = evaluator.train_seconds()
         step = adapter.global_step()
@@ -228,6 +238,8 @@ def run_one(task: RunTask) -> dict:
                       steps_per_second=adapter.train_steps() / train_s if train_s > 0 else float("nan"),  # real steps
                       final={r["protocol"]: {k: r[k] for k in ("hypervolume", "eum", "sparsity", "cardinality",
                                                                 "front")} for r in final})
+    except RunStopped as stop:
+        record.update(status="stopped", error=str(stop))
     except Exception as err:  # a failed run is a result: recorded, the grid goes on
         record.update(status="failed", error=f"{type(err).__name__}: {err}", traceback=traceback.format_exc())
         logger.error("run %s failed: %s", task.run_id, record["error"])

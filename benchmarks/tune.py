@@ -1,0 +1,420 @@
+"""``python -m benchmarks tune``: an Optuna study over EMOS's parameters (thesis section 6.1.2).
+
+Each trial is one benchmark run (:func:`benchmarks.runner.run_one`) at the given budget; its value is the
+final hypervolume of the benchmark protocol, its intermediate hypervolumes feed the pruner (a pruned run
+stops at that evaluation). The study lives in an RDB storage (sqlite): trials are heartbeated, so the
+trials a killed process left running are failed and retried by the next run of the same command.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import multiprocessing as mp
+import os
+import re
+import sqlite3
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Callable
+
+from benchmarks.config import CONFIG_DIR, AlgoSpec, EnvProtocol, resolve_algo, validate_spec
+from benchmarks.runner import RunTask, run_one
+from benchmarks.space import Param, grid_space, space_fingerprint
+
+logger = logging.getLogger(__name__)
+TUNED_FILE = CONFIG_DIR / "tuned.toml"
+PRIMARY_PROTOCOL = "frozen-obs"  # EMOS's protocol of the benchmark
+HEARTBEAT_S, GRACE_S = 10, 30
+
+
+@dataclass(frozen=True)
+class Objective:
+    """A trial's run: the space's values over the base spec, one benchmark run, its final hypervolume."""
+
+    base: AlgoSpec
+    env: EnvProtocol
+    space: tuple
+    seed: int = 0
+    steps: int | None = None
+    minutes: float | None = None
+    eval_every_steps: int | None = None
+    eval_every_seconds: float | None = None
+    command: str = ""
+    code: dict = field(default_factory=dict)
+    run_fn: Callable = run_one  # run_one(task, on_eval) -> record (tests pass fakes)
+
+    def task(self, params: dict) -> RunTask:
+        """The benchmark run of ``params`` (checked as the runner's ``--set`` would be)."""
+        spec = replace(self.base, params={**self.base.params, **params})
+        validate_spec(spec)
+        return RunTask(algo=spec, env=self.env, seed=self.seed, steps=self.steps, minutes=self.minutes,
+                       eval_every_steps=self.eval_every_steps, eval_every_seconds=self.eval_every_seconds,
+                       wandb_mode="disabled", command=self.command, code=self.code)
+
+    def point(self, row: dict) -> int:
+        """The pruner's step of an evaluation: the last scheduled point it passed (same across trials)."""
+        if self.eval_every_steps:
+            return int(row["global_step"] // self.eval_every_steps * self.eval_every_steps)
+        return int(row["train_seconds"] // self.eval_every_seconds * self.eval_every_seconds)
+
+    def __call__(self, trial) -> float:
+        import optuna
+
+        params = {p.name: p.suggest(trial) for p in self.space}
+        try:
+            task = self.task(params)
+        except ValueError as err:  # e.g. pop_size < num_parents + num_offspring
+            trial.set_user_attr("error", str(err))
+            raise
+        trial.set_user_attr("run_id", task.run_id)
+
+        def on_eval(rows: list) -> bool:
+            row = _primary(rows)
+            trial.report(float(row["hypervolume"]), self.point(row))
+            return trial.should_prune()
+
+        rec = self.run_fn(task, on_eval)
+        trial.set_user_attr("status", rec["status"])
+        for key in ("global_step", "train_seconds", "total_seconds"):
+            if rec.get(key) is not None:
+                trial.set_user_attr(key, rec[key])
+        if rec["status"] == "stopped":
+            raise optuna.TrialPruned(rec.get("error", "pruned"))
+        if rec["status"] != "finished":
+            trial.set_user_attr("error", rec.get("error"))
+            raise RuntimeError(f"run {task.run_id} {rec['status']}: {rec.get('error')}")
+        final = rec["final"].get(PRIMARY_PROTOCOL) or next(iter(rec["final"].values()))
+        for key in ("eum", "cardinality"):
+            trial.set_user_attr(key, final[key])
+        return float(final["hypervolume"])
+
+
+def _primary(rows: list) -> dict:
+    return next((r for r in rows if r["protocol"] == PRIMARY_PROTOCOL), rows[0])
+
+
+# ----------------------------------------------------------------------------------------- storage
+def check_storage(url: str) -> None:
+    """Refuse a storage that cannot hold a study, before anything opens it (``ValueError``, one line).
+
+    sqlite: the folder must exist and be writable; an existing file must be an sqlite database that is
+    empty or Optuna's (another program's database is never written to).
+    """
+    if not url.startswith("sqlite:///"):
+        if "://" not in url:
+            raise ValueError(f"--storage {url!r} is not a database URL; use e.g. sqlite:///benchmarks/tuning/study.db")
+        return  # other databases: their own connection errors are reported when opened
+    path = Path(url[len("sqlite:///"):])
+    if str(path) in ("", ":memory:"):
+        raise ValueError(f"--storage {url!r}: an in-memory database cannot be resumed; give a file path")
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise ValueError(f"--storage {url!r}: folder {str(folder)!r} does not exist")
+    if not path.exists():
+        if not os.access(folder, os.W_OK):
+            raise ValueError(f"--storage {url!r}: folder {str(folder)!r} is not writable")
+        return
+    if path.is_dir() or not os.access(path, os.R_OK | os.W_OK):
+        raise ValueError(f"--storage {url!r}: {str(path)!r} is not a readable and writable file")
+    try:
+        con = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+        try:
+            tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+        finally:
+            con.close()
+    except sqlite3.Error as err:
+        raise ValueError(f"--storage {url!r}: {str(path)!r} is not an sqlite database ({err})") from None
+    if tables and not {"studies", "alembic_version"} <= tables:
+        raise ValueError(f"--storage {url!r}: {str(path)!r} is a database of another program (no Optuna tables)")
+
+
+def open_storage(url: str, heartbeat_s: int = HEARTBEAT_S, grace_s: int = GRACE_S):
+    """Optuna's RDB storage with heartbeats: a trial silent for ``grace_s`` is failed and retried once."""
+    import optuna
+    from optuna.storages import RDBStorage, RetryFailedTrialCallback
+
+    check_storage(url)
+    kwargs = {"connect_args": {"timeout": 60}} if url.startswith("sqlite") else {}
+    try:
+        with _quiet_experimental():
+            return RDBStorage(url, engine_kwargs=kwargs, heartbeat_interval=heartbeat_s, grace_period=grace_s,
+                              heartbeat_stale_trial_callback=RetryFailedTrialCallback(max_retry=1))
+    except (optuna.exceptions.StorageInternalError, RuntimeError, ImportError, ValueError) as err:
+        raise ValueError(f"--storage {url!r} cannot be opened: {str(err).splitlines()[0]}") from None
+    except Exception as err:  # sqlalchemy's connection/operational errors
+        raise ValueError(f"--storage {url!r} cannot be opened: {type(err).__name__}: "
+                         f"{str(err).splitlines()[0]}") from None
+
+
+class _quiet_experimental:
+    """Silence Optuna's ExperimentalWarning of the heartbeat arguments."""
+
+    def __enter__(self):
+        import warnings
+
+        import optuna
+
+        self._ctx = warnings.catch_warnings()
+        self._ctx.__enter__()
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+
+    def __exit__(self, *exc):
+        return self._ctx.__exit__(*exc)
+
+
+def study_settings(algo: str, env: str, budget_tag: str, preset: str | None, seed: int, space: list[Param],
+                   sampler: str) -> dict:
+    """What defines a study: stored with it and compared on resume (plain JSON values)."""
+    return json.loads(json.dumps({"algo": algo, "env": env, "budget": budget_tag, "preset": preset, "seed": seed,
+                                  "sampler": sampler, "space": space_fingerprint(space)}))
+
+
+def existing_study_conflict(storage, name: str, settings: dict) -> str | None:
+    """Why an existing study of that name cannot be continued with ``settings`` (None: it can, or none exists)."""
+    import optuna
+
+    summary = next((s for s in storage.get_all_studies() if s.study_name == name), None)
+    if summary is None:
+        return None
+    if summary.directions != [optuna.study.StudyDirection.MAXIMIZE]:
+        return f"study {name!r} exists with direction {[d.name for d in summary.directions]}, not MAXIMIZE"
+    stored = summary.user_attrs.get("tune")
+    if stored is None:
+        return f"study {name!r} exists but was not made by `benchmarks tune` (no settings recorded)"
+    diff = sorted(k for k in set(stored) | set(settings) if stored.get(k) != settings.get(k))
+    if diff:
+        return (f"study {name!r} exists with other {', '.join(diff)} "
+                f"(stored: {', '.join(f'{k}={stored.get(k)!r}' for k in diff if k != 'space')}"
+                f"{' and another search space' if 'space' in diff else ''}); use another --study-name")
+    return None
+
+
+def done_trials(study) -> int:
+    """Trials that count toward ``--trials``: complete, pruned, and failed ones that are not being retried."""
+    from optuna.trial import TrialState
+
+    trials = study.get_trials(deepcopy=False)
+    retried = {t.system_attrs.get("failed_trial") for t in trials}  # RetryFailedTrialCallback's mark
+    return sum(t.state in (TrialState.COMPLETE, TrialState.PRUNED) or
+               (t.state == TrialState.FAIL and t.number not in retried) for t in trials)
+
+
+def make_sampler(kind: str, space: list[Param], seed: int, startup: int):
+    """TPE (seeded) or a grid over the space's ``grid`` values."""
+    import optuna
+
+    if kind == "grid":
+        return optuna.samplers.GridSampler(grid_space(space), seed=seed)
+    return optuna.samplers.TPESampler(seed=seed, n_startup_trials=startup)
+
+
+def make_pruner(startup: int, warmup_steps: int):
+    """Median pruner on the intermediate hypervolume (none before ``startup`` trials or ``warmup_steps``)."""
+    import optuna
+
+    return optuna.pruners.MedianPruner(n_startup_trials=startup, n_warmup_steps=warmup_steps)
+
+
+def optimize(url: str, name: str, objective: Objective, trials: int, sampler: str, sampler_seed: int,
+             startup: int, warmup_steps: int, heartbeat_s: int = HEARTBEAT_S, grace_s: int = GRACE_S) -> None:
+    """One worker: run trials of study ``name`` until ``trials`` count as done (every worker together)."""
+    import optuna
+
+    storage = open_storage(url, heartbeat_s, grace_s)
+    study = optuna.load_study(study_name=name, storage=storage,
+                              sampler=make_sampler(sampler, list(objective.space), sampler_seed, startup),
+                              pruner=make_pruner(startup, warmup_steps))
+
+    def stop_when_done(study, _trial) -> None:
+        if done_trials(study) >= trials:
+            study.stop()
+    if done_trials(study) < trials:
+        study.optimize(objective, callbacks=[stop_when_done], catch=(Exception,), gc_after_trial=True)
+
+
+def _worker(index: int, parent: int, level: int, args: tuple) -> None:
+    from benchmarks.backends import die_with_parent
+
+    die_with_parent(parent)
+    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s[%(process)d]: %(message)s")
+    optimize(*args)
+
+
+def run_study(url: str, name: str, objective: Objective, settings: dict, trials: int, workers: int = 1,
+              startup: int | None = None, heartbeat_s: int = HEARTBEAT_S, grace_s: int = GRACE_S):
+    """Create (or continue) study ``name`` and run it to ``trials`` done trials with ``workers`` processes.
+
+    Refuses (``ValueError``) before writing anything when a study of that name has other settings.
+    """
+    import optuna
+
+    storage = open_storage(url, heartbeat_s, grace_s)
+    conflict = existing_study_conflict(storage, name, settings)
+    if conflict:
+        raise ValueError(conflict)
+    study = optuna.create_study(storage=storage, study_name=name, direction="maximize", load_if_exists=True)
+    study.set_user_attr("tune", settings)
+    before = len(study.trials)
+    logger.info("study %r in %s: %d trials done of %d", name, url, done_trials(study), trials)
+    startup = startup if startup is not None else max(2, min(10, trials // 3))
+    every = objective.eval_every_steps or objective.eval_every_seconds
+    warmup = int(2 * every)  # the first evaluation point is never pruned on
+    base_seed = settings["seed"] + before  # a resumed TPE draws new startup points, not the first run's again
+    args = [(url, name, objective, trials, settings["sampler"], base_seed + 1000 * i, startup, warmup,
+             heartbeat_s, grace_s) for i in range(workers)]
+    if workers == 1:
+        optimize(*args[0])
+    else:
+        ctx = mp.get_context("spawn")
+        procs = [ctx.Process(target=_worker, args=(i, os.getpid(), logging.getLogger().getEffectiveLevel(), a),
+                             name=f"tune-worker-{i}") for i, a in enumerate(args)]
+        for p in procs:
+            p.start()
+        for p in procs:
+            p.join()
+            if p.exitcode:
+                logger.error("%s ended with exit code %s (its running trial is retried by the heartbeat)",
+                             p.name, p.exitcode)
+    return optuna.load_study(study_name=name, storage=storage)
+
+
+# ------------------------------------------------------------------------------------------ report
+def _fmt(value) -> str:
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def trials_table(study, limit: int | None = None) -> str:
+    """Markdown table of the trials (best first when ``limit`` is given, else by number)."""
+    trials = study.get_trials(deepcopy=False)
+    names = sorted({k for t in trials for k in t.params})
+    if limit is not None:
+        done = [t for t in trials if t.value is not None]
+        trials = sorted(done, key=lambda t: -t.value)[:limit]
+    head = ["trial", "state", "hypervolume", *names, "minutes", "note"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for t in trials:
+        last = t.last_step
+        note = t.user_attrs.get("error") or ""
+        if t.state.name == "PRUNED" and last is not None:
+            note = f"pruned at step {last} (HV {t.intermediate_values[last]:.4g})"
+        elif "failed_trial" in t.system_attrs:
+            note = f"retry of trial {t.system_attrs['failed_trial']}"
+        minutes = (t.datetime_complete - t.datetime_start).total_seconds() / 60 \
+            if t.datetime_complete and t.datetime_start else None
+        cells = [t.number, t.state.name, "" if t.value is None else _fmt(t.value),
+                 *[_fmt(t.params[n]) if n in t.params else "" for n in names],
+                 "" if minutes is None else f"{minutes:.1f}", str(note).replace("|", "/")[:120]]
+        lines.append("| " + " | ".join(str(c) for c in cells) + " |")
+    return "\n".join(lines)
+
+
+def best_text(study) -> str:
+    """The best trial's number, value and parameters, and the top trials (the CLI's report)."""
+    import optuna
+
+    done = [t for t in study.get_trials(deepcopy=False) if t.state == optuna.trial.TrialState.COMPLETE]
+    if not done:
+        return f"study {study.study_name!r}: no complete trial yet ({len(study.trials)} trials)"
+    best = study.best_trial
+    params = ", ".join(f"{k}={_fmt(v)}" for k, v in best.params.items())
+    return (f"study {study.study_name!r}: {done_trials(study)} trials done, {len(done)} complete\n"
+            f"best: trial {best.number}, hypervolume {best.value:.6g}: {params}\n\n"
+            f"top trials:\n{trials_table(study, limit=5)}")
+
+
+def write_figures(study, out: Path) -> list[str]:
+    """Optuna's optimization history and parameter importances (matplotlib, PED-ANOVA, fANOVA as fallback)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from optuna.importance import FanovaImportanceEvaluator
+    from optuna.visualization import matplotlib as ovm
+
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    plots = [("optimization_history.png", lambda: ovm.plot_optimization_history(study)),
+             ("param_importances.png", lambda: ovm.plot_param_importances(study)),
+             ("param_importances.png", lambda: ovm.plot_param_importances(study, evaluator=FanovaImportanceEvaluator(seed=0)))]
+    with _quiet_experimental():
+        for fname, plot in plots:
+            if fname in written:
+                continue
+            try:
+                ax = plot()
+            except Exception as err:  # e.g. too few complete trials for importances
+                logger.warning("figure %s not drawn: %s: %s", fname, type(err).__name__, err)
+                continue
+            ax.figure.set_size_inches(7, 4.5)
+            ax.figure.tight_layout()
+            ax.figure.savefig(out / fname, dpi=110)
+            plt.close(ax.figure)
+            written.append(fname)
+    return written
+
+
+def write_report(study, out: Path) -> Path:
+    """``trials.md`` (all trials + best) and the figures into ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    figures = write_figures(study, out)
+    text = f"# Study {study.study_name}\n\n```\n{best_text(study)}\n```\n\n## All trials\n\n{trials_table(study)}\n"
+    text += "".join(f"\n![{f}]({f})\n" for f in figures)
+    (out / "trials.md").write_text(text)
+    return out / "trials.md"
+
+
+# -------------------------------------------------------------------------------------- variant file
+def _toml_value(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise ValueError(f"cannot write {value!r} to TOML")
+        return repr(round(value, 6))
+    if isinstance(value, int):
+        return str(value)
+    return json.dumps(str(value))
+
+
+def write_variant(study, variant: str, url: str, command: str, path: Path = TUNED_FILE, base: str = "emos") -> Path:
+    """The best trial's parameters as ``[variants.VARIANT]`` of ``path`` (other variants of the file kept)."""
+    best = study.best_trial
+    settings = study.user_attrs.get("tune", {})
+    blocks = read_variant_blocks(path)
+    lines = [f"# tuned variant: {variant}",
+             f"# study {study.study_name!r} in {url}: trial {best.number}, final hypervolume {best.value:.6g}",
+             f"# budget {settings.get('budget')}, preset {settings.get('preset')}, seed {settings.get('seed')}, "
+             f"env {settings.get('env')}; use it with the same preset: --algos {base}@{variant}"
+             + (f" --preset {settings['preset']}" if settings.get("preset") else ""),
+             f"# command: {command}",
+             f"[variants.{variant}]", f'base = "{base}"']
+    lines += [f"{k} = {_toml_value(v)}" for k, v in best.params.items()]
+    blocks[variant] = "\n".join(lines) + "\n"
+    header = ("# Runner variants written by `python -m benchmarks tune` (the best trial of a study); loaded with\n"
+              "# configs/algorithms.toml's [variants]. Re-running a study's report rewrites its block.\n")
+    path.write_text(header + "".join(f"\n{blocks[k]}" for k in sorted(blocks)))
+    return path
+
+
+def read_variant_blocks(path: Path) -> dict[str, str]:
+    """``{variant: text}`` of a tuned-variants file (empty when it does not exist)."""
+    if not path.exists():
+        return {}
+    parts = re.split(r"(?m)^(?=# tuned variant: )", path.read_text())
+    return {re.match(r"# tuned variant: (\S+)", p).group(1): p.rstrip("\n") + "\n"
+            for p in parts if p.startswith("# tuned variant: ")}
+
+
+def load_study_for_report(url: str, name: str):
+    """An existing study (``ValueError`` naming the known ones if absent)."""
+    import optuna
+
+    storage = open_storage(url)
+    names = [s.study_name for s in storage.get_all_studies()]
+    if name not in names:
+        raise ValueError(f"--storage {url!r} has no study {name!r}; studies: {names}")
+    return optuna.load_study(study_name=name, storage=storage)
