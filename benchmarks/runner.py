@@ -175,6 +175,8 @@ class Evaluator:
                                    | {"global_step": r["global_step"], "train_seconds": r["train_seconds"]})
         logger.info("%s step %d: %s", self.task.run_id, step,
                     ", ".join(f"{r['protocol']} HV {r['hypervolume']:.0f} EUM {r['eum']:.1f}" for r in rows))
+        if not final and self.on_eval is not None and self.on_eval(rows):
+            raise RunStopped(f"stopped by its evaluation hook at step {step}")
         return rows
 
 

@@ -133,14 +133,14 @@ def check_storage(url: str) -> None:
 def open_storage(url: str, heartbeat_s: int = HEARTBEAT_S, grace_s: int = GRACE_S):
     """Optuna's RDB storage with heartbeats: a trial silent for ``grace_s`` is failed and retried once."""
     import optuna
-    from optuna.storages import RDBStorage, RetryFailedTrialCallback
+    from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback
 
     check_storage(url)
     kwargs = {"connect_args": {"timeout": 60}} if url.startswith("sqlite") else {}
     try:
         with _quiet_experimental():
             return RDBStorage(url, engine_kwargs=kwargs, heartbeat_interval=heartbeat_s, grace_period=grace_s,
-                              heartbeat_stale_trial_callback=RetryFailedTrialCallback(max_retry=1))
+                              heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(max_retry=1))
     except (optuna.exceptions.StorageInternalError, RuntimeError, ImportError, ValueError) as err:
         raise ValueError(f"--storage {url!r} cannot be opened: {str(err).splitlines()[0]}") from None
     except Exception as err:  # sqlalchemy's connection/operational errors
@@ -196,7 +196,7 @@ def done_trials(study) -> int:
     from optuna.trial import TrialState
 
     trials = study.get_trials(deepcopy=False)
-    retried = {t.system_attrs.get("failed_trial") for t in trials}  # RetryFailedTrialCallback's mark
+    retried = {t.system_attrs.get("failed_trial") for t in trials}  # RetryHeartbeatStaleTrialCallback's mark
     return sum(t.state in (TrialState.COMPLETE, TrialState.PRUNED) or
                (t.state == TrialState.FAIL and t.number not in retried) for t in trials)
 

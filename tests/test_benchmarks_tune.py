@@ -1,0 +1,296 @@
+"""`python -m benchmarks tune`: search-space checks, the objective's wiring to run_one, resume, variant, bad input.
+
+Every test but the last runs no env training: trials run the real ``run_one`` with a fake adapter.
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+
+import numpy as np
+import optuna
+import pytest
+
+from benchmarks import tune
+from benchmarks.cli import main
+from benchmarks.config import CONFIG_DIR, resolve_algo
+from benchmarks.runner import run_one
+from benchmarks.space import DEFAULT_SPACE, grid_space, load_space
+from tests.benchmark_helpers import tiny_env
+
+optuna.logging.set_verbosity(optuna.logging.WARNING)
+ENV = "mo-hopper-2d-v4"
+
+
+def _space_file(tmp_path, body: str):
+    path = tmp_path / "space.toml"
+    path.write_text(body)
+    return path
+
+
+@pytest.mark.parametrize("body, needle", [
+    ('[params.no_such_knob]\ntype = "float"\nlow = 0.0\nhigh = 1.0\n', "'no_such_knob' is not an EMOS parameter"),
+    ('[params.recombination_rate]\ntype = "float"\nlow = 0.9\nhigh = 0.1\n', "'recombination_rate': low must be < high"),
+    ('[params.recombination_rate]\ntype = "real"\nlow = 0.0\nhigh = 1.0\n', "'recombination_rate': type must be one of"),
+    ('[params.update_strategy]\ntype = "categorical"\nchoices = []\n', "'update_strategy': choices must be a non-empty"),
+    ('[params.novelty_k]\ntype = "int"\nlow = 1.5\nhigh = 5\n', "'novelty_k': low must be an integer"),
+    ('[params.novelty_k]\ntype = "int"\nlow = 1\n', "'novelty_k': int needs high"),
+    ('[params.base_mutation_rate]\ntype = "float"\nlow = 0.0\nhigh = 1.0\nlog = true\n', "'base_mutation_rate': log scale needs low > 0"),
+    ('[params.novelty_scale]\ntype = "float"\nlow = 0.0\nhigh = 1.0\ngrid = [0.5, 2.0]\n', "'novelty_scale': grid value 2.0 lies outside"),
+    ('[params.novelty_scale]\ntype = "float"\nlow = 0.0\nhigh = 1.0\nchoices = [1]\n', "'novelty_scale': unknown key(s) ['choices']"),
+    ('[params]\nnovelty_scale = 0.5\n', "'novelty_scale' must be a table"),
+    ('[param.novelty_scale]\ntype = "float"\n', "unknown top-level key(s) ['param']"),
+    ('[params]\n', "no parameters"),
+    ('[params.novelty_scale\n', "not a readable TOML file"),
+])
+def test_bad_space_file_names_the_parameter_and_the_problem(tmp_path, body, needle):
+    with pytest.raises(ValueError) as err:
+        load_space(_space_file(tmp_path, body))
+    assert needle in str(err.value) and str(tmp_path) in str(err.value)
+
+
+def test_default_spaces_are_valid_and_gridable(tmp_path):
+    for path in (DEFAULT_SPACE, CONFIG_DIR / "tune_space_laptop.toml"):
+        space = load_space(path)
+        grid = grid_space(space)
+        assert {p.name for p in space} == set(grid) and all(grid.values())
+    no_grid = _space_file(tmp_path, '[params.novelty_k]\ntype = "int"\nlow = 1\nhigh = 5\n')
+    with pytest.raises(ValueError, match=r"needs grid .*'novelty_k'"):
+        grid_space(load_space(no_grid))
+
+
+# --------------------------------------------------------------------------- objective with a fake adapter
+class FakeAdapter:
+    """Trains nothing: its front at step s is one point whose hypervolume grows with s and recombination_rate."""
+
+    protocols = ("frozen-obs",)
+    trained = []  # last step reached by every run (class-level, read by the tests)
+
+    def __init__(self, spec, env, seed):
+        self.spec, self.step = spec, 0
+        self.rate = float(spec.params.get("recombination_rate", 0.5))
+
+    def total_steps(self, steps, minutes):
+        return steps
+
+    def train(self, total, hook):
+        try:
+            for self.step in range(100, total + 1, 100):
+                if hook(self.step):
+                    break
+        finally:
+            FakeAdapter.trained.append(self.step)
+
+    def global_step(self):
+        return self.step
+
+    train_steps = global_step
+
+    def eval_steps(self):
+        return 0
+
+    def candidates(self, final=True):
+        ref = -100.0
+        return {"frozen-obs": np.array([[ref + 1 + self.step * self.rate / 100, ref + 2.0]])}
+
+    def final_candidates_differ(self):
+        return False
+
+    def summary(self):
+        return {}
+
+
+@pytest.fixture
+def fake_adapter(monkeypatch):
+    import benchmarks.adapters
+
+    FakeAdapter.trained = []
+    monkeypatch.setattr(benchmarks.adapters, "make_adapter", lambda spec, env, seed: FakeAdapter(spec, env, seed))
+    return FakeAdapter
+
+
+def _space(tmp_path):
+    return load_space(_space_file(tmp_path, '[params.recombination_rate]\ntype = "float"\nlow = 0.1\nhigh = 1.0\n'
+                                            'grid = [0.2, 0.6, 1.0]\n'))
+
+
+def _objective(tmp_path, run_fn=run_one, steps=1000):
+    env = tiny_env(ENV)
+    return tune.Objective(base=resolve_algo("emos", "tiny"), env=env, space=tuple(_space(tmp_path)), steps=steps,
+                          eval_every_steps=steps // 5, run_fn=run_fn, code={"tag": "test"})
+
+
+def _settings(tmp_path, **kw):
+    return tune.study_settings("emos", ENV, "steps1000", "tiny", 0, _space(tmp_path), kw.get("sampler", "tpe"))
+
+
+def test_objective_value_is_the_final_hypervolume_of_the_record(tmp_path, fake_adapter):
+    records = []
+
+    def run(task, on_eval):
+        records.append(run_one(task, on_eval))
+        return records[-1]
+    study = optuna.create_study(direction="maximize")
+    study.optimize(_objective(tmp_path, run), n_trials=3)
+    assert len(records) == 3
+    for trial, rec in zip(study.trials, records):
+        assert rec["status"] == "finished"
+        assert trial.value == rec["final"]["frozen-obs"]["hypervolume"]
+        assert trial.params["recombination_rate"] == rec["task"]["algo"]["params"]["recombination_rate"]
+        intermediate = {r["global_step"]: r["hypervolume"] for r in rec["evaluations"] if not r["final"]}
+        assert intermediate and trial.intermediate_values == intermediate
+
+
+class AlwaysPrune(optuna.pruners.BasePruner):
+    def prune(self, study, trial):
+        return True
+
+
+def test_a_pruned_trial_stops_its_run_at_the_first_evaluation(tmp_path, fake_adapter):
+    study = optuna.create_study(direction="maximize", pruner=AlwaysPrune())
+    study.optimize(_objective(tmp_path), n_trials=2)
+    assert [t.state for t in study.trials] == [optuna.trial.TrialState.PRUNED] * 2
+    assert fake_adapter.trained == [200, 200]  # the first evaluation point of 1000 steps / 5
+    assert all(len(t.intermediate_values) == 1 and t.user_attrs["status"] == "stopped" for t in study.trials)
+
+
+def test_a_failed_run_fails_only_its_trial(tmp_path, fake_adapter):
+    calls = []
+
+    def run(task, on_eval):
+        calls.append(1)
+        if len(calls) == 1:
+            return {"status": "failed", "error": "RuntimeError: boom"}
+        return run_one(task, on_eval)
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    study = tune.run_study(url, "s", _objective(tmp_path, run), _settings(tmp_path), trials=3)
+    assert [t.state.name for t in study.trials] == ["FAIL", "COMPLETE", "COMPLETE"]
+    assert "boom" in study.trials[0].user_attrs["error"]
+
+
+def test_resume_retries_the_trial_a_killed_run_left_running(tmp_path, fake_adapter):
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    settings = _settings(tmp_path)
+    tune.run_study(url, "s", _objective(tmp_path), settings, trials=2, heartbeat_s=1, grace_s=1)
+    storage = tune.open_storage(url, heartbeat_s=1, grace_s=1)
+    study = optuna.load_study(study_name="s", storage=storage)
+    stuck = study.ask({"recombination_rate": optuna.distributions.FloatDistribution(0.1, 1.0)})
+    storage.record_heartbeat(stuck._trial_id)  # a worker that died mid-trial: RUNNING, heartbeat going stale
+    time.sleep(2.5)
+    study = tune.run_study(url, "s", _objective(tmp_path), settings, trials=4, heartbeat_s=1, grace_s=1)
+    states = [t.state.name for t in study.trials]
+    assert sum(s in ("COMPLETE", "PRUNED") for s in states) == 4  # the fake's low rates may be pruned
+    assert states[stuck.number] == "FAIL" and "RUNNING" not in states
+    retry = [t for t in study.trials if t.system_attrs.get("failed_trial") == stuck.number]
+    assert len(retry) == 1 and retry[0].params == study.trials[stuck.number].params
+    assert tune.done_trials(study) == 4
+    again = tune.run_study(url, "s", _objective(tmp_path), settings, trials=4)  # nothing left to do
+    assert len(again.trials) == len(study.trials)
+
+
+def test_variant_of_the_best_trial_resolves_as_a_runner_variant(tmp_path, fake_adapter):
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    study = tune.run_study(url, "s", _objective(tmp_path), _settings(tmp_path), trials=3)
+    shutil.copy(CONFIG_DIR / "algorithms.toml", tmp_path / "algorithms.toml")
+    tune.write_variant(study, "tuned-x", url, "python -m benchmarks tune ...", tmp_path / "tuned.toml")
+    tune.write_variant(study, f"tuned-{ENV}", url, "cmd", tmp_path / "tuned.toml")  # a second block, first kept
+    for name in ("tuned-x", f"tuned-{ENV}"):
+        spec = resolve_algo(f"emos@{name}", "tiny", config_dir=tmp_path)
+        assert spec.variant == name
+        assert spec.params["recombination_rate"] == pytest.approx(study.best_params["recombination_rate"], abs=1e-6)
+    text = (tmp_path / "tuned.toml").read_text()
+    assert f"trial {study.best_trial.number}" in text and url in text
+    out = tune.write_report(study, tmp_path / "report")
+    assert f"| {study.best_trial.number} | COMPLETE |" in out.read_text()
+    assert (tmp_path / "report" / "optimization_history.png").stat().st_size > 0
+
+
+# ------------------------------------------------------------------------------------------- bad input
+def _tune_args(tmp_path, url, *extra):
+    return ["tune", "--env", ENV, "--trials", "2", "--steps", "1000", "--preset", "tiny", "--storage", url,
+            "--variant-file", str(tmp_path / "tuned.toml"), *extra]
+
+
+@pytest.mark.parametrize("make_url, needle", [
+    (lambda p: f"sqlite:///{p / 'missing' / 's.db'}", "does not exist"),
+    (lambda p: f"sqlite:///{p / 'notadb.db'}", "is not an sqlite database"),
+    (lambda p: f"sqlite:///{p / 'other.db'}", "database of another program"),
+    (lambda p: "sqlite:///:memory:", "in-memory database"),
+    (lambda p: str(p / "s.db"), "not a database URL"),
+])
+def test_bad_storage_is_refused_before_any_trial(tmp_path, capsys, make_url, needle):
+    import sqlite3
+
+    (tmp_path / "notadb.db").write_text("not a database " * 100)
+    con = sqlite3.connect(tmp_path / "other.db")
+    con.execute("CREATE TABLE t (x)")
+    con.commit()
+    con.close()
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir() if p.is_file()}
+    with pytest.raises(SystemExit) as exc:
+        main(_tune_args(tmp_path, make_url(tmp_path)))
+    assert exc.value.code == 2 and needle in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir() if p.is_file()} == before
+
+
+@pytest.mark.parametrize("extra, needle", [
+    (["--workers", "0"], "--workers: must be > 0"),
+    (["--trials", "0"], "--trials: must be > 0"),
+    (["--space", "nope.toml"], "no such file"),
+    (["--sampler", "grid", "--space", "INT_SPACE"], "--sampler grid needs grid"),
+    (["--env", "mo-no-such-env-v0"], "mo-no-such-env-v0"),
+])
+def test_bad_arguments_leave_an_existing_study_unchanged(tmp_path, capsys, fake_adapter, extra, needle):
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    name = "emos-mo-hopper-2d-v4-steps1000-tiny"
+    settings = tune.study_settings("emos", ENV, "steps1000", "tiny", 0, load_space(None), "tpe")
+    tune.run_study(url, name, _objective(tmp_path), settings, trials=2)
+    before = (tmp_path / "s.db").read_bytes()
+    int_space = _space_file(tmp_path, '[params.novelty_k]\ntype = "int"\nlow = 1\nhigh = 5\n')
+    extra = [str(int_space) if e == "INT_SPACE" else e for e in extra]
+    with pytest.raises(SystemExit) as exc:
+        main(_tune_args(tmp_path, url, *extra))
+    assert exc.value.code == 2 and needle in capsys.readouterr().err
+    assert (tmp_path / "s.db").read_bytes() == before
+
+
+def test_an_existing_study_with_another_space_is_refused_unchanged(tmp_path, capsys, fake_adapter):
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    name = "emos-mo-hopper-2d-v4-steps1000-tiny"
+    tune.run_study(url, name, _objective(tmp_path), _settings(tmp_path), trials=2)  # its own small space
+    before = [(t.number, t.state, t.value, t.params) for t in optuna.load_study(study_name=name, storage=url).trials]
+    with pytest.raises(SystemExit) as exc:
+        main(_tune_args(tmp_path, url))  # the default space
+    assert exc.value.code == 2 and "another search space" in capsys.readouterr().err
+    after = [(t.number, t.state, t.value, t.params) for t in optuna.load_study(study_name=name, storage=url).trials]
+    assert after == before
+    with pytest.raises(ValueError, match="direction"):
+        optuna.create_study(storage=url, study_name="min", direction="minimize")
+        tune.run_study(url, "min", _objective(tmp_path), _settings(tmp_path), trials=1)
+
+
+def test_report_of_a_missing_study_names_the_known_ones(tmp_path, capsys, fake_adapter):
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    tune.run_study(url, "mine", _objective(tmp_path), _settings(tmp_path), trials=1)
+    with pytest.raises(SystemExit) as exc:
+        main(_tune_args(tmp_path, url, "--report"))
+    assert exc.value.code == 2 and "['mine']" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------------- one real study
+@pytest.mark.slow
+def test_a_tiny_real_study_runs_and_resumes(tmp_path, capsys):
+    """Two trials of real EMOS (preset tiny, 1,500 steps), the second by re-running the command."""
+    space = _space_file(tmp_path, '[params.recombination_rate]\ntype = "float"\nlow = 0.1\nhigh = 1.0\n')
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    args = ["tune", "--env", ENV, "--steps", "1500", "--preset", "tiny", "--storage", url, "--space", str(space),
+            "--variant-file", str(tmp_path / "tuned.toml"), "--protocol", "num_episodes=1",
+            "--protocol", "num_eum_weights=10"]
+    assert main(args + ["--trials", "1"]) == 0
+    assert main(args + ["--trials", "2"]) == 0
+    study = optuna.load_study(study_name="emos-mo-hopper-2d-v4-steps1500-tiny", storage=url)
+    assert [t.state.name for t in study.trials] == ["COMPLETE", "COMPLETE"]
+    assert all(t.value > 0 and t.intermediate_values for t in study.trials)
+    assert f"best: trial {study.best_trial.number}" in capsys.readouterr().out
+    assert "[variants.tuned-mo-hopper-2d-v4]" in (tmp_path / "tuned.toml").read_text()
