@@ -204,9 +204,14 @@ def add_tune_parser(sub: argparse._SubParsersAction) -> None:
 
 def cmd_tune(args: argparse.Namespace) -> int:
     """Validate everything, then run (or only report) the study; print the best trial."""
+    import optuna
+
     from benchmarks import tune
     from benchmarks.provenance import code_version
     from benchmarks.space import grid_space, load_space
+
+    optuna.logging.disable_default_handler()  # Optuna's trial lines go through this CLI's logging, once
+    optuna.logging.enable_propagation()
 
     if args.steps is None and args.minutes is None:
         raise ValueError("tune needs a budget: --steps S or --minutes M")
