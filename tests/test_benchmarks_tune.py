@@ -280,17 +280,24 @@ def test_report_of_a_missing_study_names_the_known_ones(tmp_path, capsys, fake_a
 
 # ------------------------------------------------------------------------------------- one real study
 @pytest.mark.slow
-def test_a_tiny_real_study_runs_and_resumes(tmp_path, capsys):
-    """Two trials of real EMOS (preset tiny, 1,500 steps), the second by re-running the command."""
+def test_a_tiny_real_study_runs_in_two_workers_and_resumes(tmp_path, capsys):
+    """Real EMOS (preset tiny, 1,500 steps): two spawned workers on one sqlite study, then a re-run that
+    continues it to exactly --trials done trials."""
     space = _space_file(tmp_path, '[params.recombination_rate]\ntype = "float"\nlow = 0.1\nhigh = 1.0\n')
     url = f"sqlite:///{tmp_path / 's.db'}"
     args = ["tune", "--env", ENV, "--steps", "1500", "--preset", "tiny", "--storage", url, "--space", str(space),
             "--variant-file", str(tmp_path / "tuned.toml"), "--protocol", "num_episodes=1",
             "--protocol", "num_eum_weights=10"]
-    assert main(args + ["--trials", "1"]) == 0
-    assert main(args + ["--trials", "2"]) == 0
-    study = optuna.load_study(study_name="emos-mo-hopper-2d-v4-steps1500-tiny", storage=url)
-    assert [t.state.name for t in study.trials] == ["COMPLETE", "COMPLETE"]
-    assert all(t.value > 0 and t.intermediate_values for t in study.trials)
+    assert main(args + ["--trials", "2", "--workers", "2"]) == 0
+    name = "emos-mo-hopper-2d-v4-steps1500-tiny"
+    first = optuna.load_study(study_name=name, storage=url).trials
+    assert 2 <= len(first) <= 3  # a worker may start one more before the other's trial ends
+    assert main(args + ["--trials", "4"]) == 0
+    study = optuna.load_study(study_name=name, storage=url)
+    states = [t.state.name for t in study.trials]
+    assert len(states) == max(4, len(first)) and set(states) <= {"COMPLETE", "PRUNED"}
+    assert len({t.params["recombination_rate"] for t in study.trials}) == len(study.trials)  # workers' seeds differ
+    assert all(t.intermediate_values for t in study.trials)
+    assert all(t.value > 0 for t in study.trials if t.state.name == "COMPLETE")
     assert f"best: trial {study.best_trial.number}" in capsys.readouterr().out
     assert "[variants.tuned-mo-hopper-2d-v4]" in (tmp_path / "tuned.toml").read_text()
