@@ -175,7 +175,7 @@ def add_tune_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--algo", default="emos", choices=["emos"], help="algorithm to tune (EMOS)")
     p.add_argument("--env", required=True, metavar="ENV_ID", help="continuous-action MO-Gymnasium env id")
     p.add_argument("--trials", type=_positive(int), default=None,
-                   help="(required unless --report) trials to have done (complete, pruned or failed), counting those already in the study")
+                   help="(required unless --report) trials to have done (complete, pruned or failed), counting those already in the study; with several workers up to workers - 1 more")
     budget = p.add_mutually_exclusive_group()
     budget.add_argument("--steps", type=_positive(int), help="budget of every trial: environment steps")
     budget.add_argument("--minutes", type=_positive(float), help="budget of every trial: training minutes")

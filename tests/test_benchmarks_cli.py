@@ -93,14 +93,15 @@ def test_set_keys_of_other_algorithms_are_checked_against_their_signatures(tmp_p
 
 
 def test_every_preset_and_variant_of_the_config_is_valid():
-    from benchmarks.config import load_toml, validate_spec
+    from benchmarks.config import load_toml, tuned_variants, validate_spec
     from benchmarks.registry import algorithm_names
 
     cfg = load_toml("algorithms")
+    variants = {**cfg["variants"], **tuned_variants()}  # and those `benchmarks tune` wrote (configs/tuned.toml)
     for preset in [None, *cfg["presets"]]:
         for algo in algorithm_names():
             validate_spec(resolve_algo(algo, preset))
-        for variant, body in cfg["variants"].items():
+        for variant, body in variants.items():
             validate_spec(resolve_algo(f"{body['base']}@{variant}", preset))
 
 
