@@ -305,7 +305,7 @@ def trials_table(study, limit: int | None = None) -> str:
             note = f"retry of trial {t.system_attrs['failed_trial']}"
         minutes = (t.datetime_complete - t.datetime_start).total_seconds() / 60 \
             if t.datetime_complete and t.datetime_start else None
-        cells = [t.number, t.state.name, "" if t.value is None else _fmt(t.value),
+        cells = [t.number, t.state.name, "" if t.value is None else f"{t.value:.6g}",
                  *[_fmt(t.params[n]) if n in t.params else "" for n in names],
                  "" if minutes is None else f"{minutes:.1f}", str(note).replace("|", "/")[:120]]
         lines.append("| " + " | ".join(str(c) for c in cells) + " |")
@@ -326,8 +326,9 @@ def best_text(study) -> str:
             f"top trials:\n{trials_table(study, limit=5)}")
 
 
-def write_figures(study, out: Path) -> list[str]:
-    """Optuna's optimization history and parameter importances (matplotlib, PED-ANOVA, fANOVA as fallback)."""
+def write_figures(study, out: Path) -> dict[str, str]:
+    """Optuna's optimization history and parameter importances (matplotlib; PED-ANOVA, Optuna's default,
+    with fANOVA as fallback): ``{file: caption}`` of the figures drawn."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -336,24 +337,26 @@ def write_figures(study, out: Path) -> list[str]:
     from optuna.visualization import matplotlib as ovm
 
     out.mkdir(parents=True, exist_ok=True)
-    written = []
-    plots = [("optimization_history.png", lambda: ovm.plot_optimization_history(study)),
-             ("param_importances.png", lambda: ovm.plot_param_importances(study)),
-             ("param_importances.png", lambda: ovm.plot_param_importances(study, evaluator=FanovaImportanceEvaluator(seed=0)))]
+    written: dict[str, str] = {}
+    plots = [("optimization_history.png", "optimization history", lambda: ovm.plot_optimization_history(study)),
+             ("param_importances.png", "parameter importances (PED-ANOVA, Optuna's default evaluator)",
+              lambda: ovm.plot_param_importances(study)),
+             ("param_importances.png", "parameter importances (fANOVA; PED-ANOVA failed)",
+              lambda: ovm.plot_param_importances(study, evaluator=FanovaImportanceEvaluator(seed=0)))]
     with _quiet_experimental():
-        for fname, plot in plots:
+        for fname, caption, plot in plots:
             if fname in written:
                 continue
             try:
                 ax = plot()
             except Exception as err:  # e.g. too few complete trials for importances
-                logger.warning("figure %s not drawn: %s: %s", fname, type(err).__name__, err)
+                logger.warning("figure %s (%s) not drawn: %s: %s", fname, caption, type(err).__name__, err)
                 continue
             ax.figure.set_size_inches(7, 4.5)
             ax.figure.tight_layout()
             ax.figure.savefig(out / fname, dpi=110)
             plt.close(ax.figure)
-            written.append(fname)
+            written[fname] = caption
     return written
 
 
@@ -362,7 +365,7 @@ def write_report(study, out: Path) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     figures = write_figures(study, out)
     text = f"# Study {study.study_name}\n\n```\n{best_text(study)}\n```\n\n## All trials\n\n{trials_table(study)}\n"
-    text += "".join(f"\n![{f}]({f})\n" for f in figures)
+    text += "".join(f"\n{caption}:\n\n![{caption}]({f})\n" for f, caption in figures.items())
     (out / "trials.md").write_text(text)
     return out / "trials.md"
 
