@@ -291,6 +291,7 @@ def trials_table(study, limit: int | None = None) -> str:
     """Markdown table of the trials (best first when ``limit`` is given, else by number)."""
     trials = study.get_trials(deepcopy=False)
     names = sorted({k for t in trials for k in t.params})
+    retried_as = {t.system_attrs["failed_trial"]: t.number for t in trials if "failed_trial" in t.system_attrs}
     if limit is not None:
         done = [t for t in trials if t.value is not None]
         trials = sorted(done, key=lambda t: -t.value)[:limit]
@@ -303,11 +304,13 @@ def trials_table(study, limit: int | None = None) -> str:
             note = f"pruned at step {last} (HV {t.intermediate_values[last]:.4g})"
         elif "failed_trial" in t.system_attrs:
             note = f"retry of trial {t.system_attrs['failed_trial']}"
+        elif t.number in retried_as and not note:
+            note = f"left running by a killed process: failed by its heartbeat, retried as trial {retried_as[t.number]}"
         minutes = (t.datetime_complete - t.datetime_start).total_seconds() / 60 \
             if t.datetime_complete and t.datetime_start else None
         cells = [t.number, t.state.name, "" if t.value is None else f"{t.value:.6g}",
                  *[_fmt(t.params[n]) if n in t.params else "" for n in names],
-                 "" if minutes is None else f"{minutes:.1f}", str(note).replace("|", "/")[:120]]
+                 "" if minutes is None else f"{minutes:.1f}", str(note).replace("|", "/")[:140]]
         lines.append("| " + " | ".join(str(c) for c in cells) + " |")
     return "\n".join(lines)
 
