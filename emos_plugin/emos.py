@@ -27,32 +27,14 @@ from emos_plugin import selection as sel
 from emos_plugin.config import EMOSConfig, check_moppo_batch, preset_config
 from emos_plugin.evaluation import act, evaluate_networks
 from emos_plugin.normalization import NormalizerState, ObservationStats
+from emos_plugin.seeding import EVAL_SEEDS, SEED_SPACE, TRAIN_SEEDS, derived_seed
 from emos_plugin.weights import candidate_weights, gap_weight, least_covered_weight, warmup_weights
+from emos_plugin.workers import EnvStepCounter, EvalTask, TrainTask, WorkerSpec, check_parallel, counted_steps, \
+    eval_tasks, make_pool, merge_evaluations
 
 logger = logging.getLogger(__name__)
 SUPPORTED_REWARD_DIMS = (2, 3)
-_SEED_SPACE = 2**30 - 2**20  # derived seeds (+ sub-env / episode offsets < 2**20) stay inside their half
-_TRAIN_SEEDS, _EVAL_SEEDS = 0, 2**30  # training resets draw from [0, 2**30), evaluations from [2**30, 2**31)
-
-
-def derived_seed(seed: int, space: int, counter: int) -> int:
-    """Seed for the ``counter``-th training iteration (space ``_TRAIN_SEEDS``) or evaluation (``_EVAL_SEEDS``)."""
-    tag = 0 if space == _TRAIN_SEEDS else 1
-    return int(space + np.random.SeedSequence([int(seed), tag, int(counter)]).generate_state(1)[0] % _SEED_SPACE)
-
-
-class EnvStepCounter(gym.Wrapper):
-    """Counts the ``step`` calls of one training sub-environment (real transitions; vector-env autoreset
-    steps, which MOPPO also counts, are not env steps)."""
-
-    def __init__(self, env: gym.Env):
-        super().__init__(env)
-        self.steps = 0
-
-    def step(self, action):
-        """Step the env and count it."""
-        self.steps += 1
-        return self.env.step(action)
+_SEED_SPACE, _TRAIN_SEEDS, _EVAL_SEEDS = SEED_SPACE, TRAIN_SEEDS, EVAL_SEEDS
 
 
 @dataclass
@@ -154,6 +136,9 @@ class EMOS(PGMORL):
         wandb_tags: Optional[List[str]] = None,
         progress_bar: bool = True,
         preset: str = "default",
+        workers: int = 1,
+        backend: Optional[str] = None,
+        address: Optional[str] = None,
         **emos_kwargs: Any,
     ):
         """Builds the population. Raises ``ValueError`` on bad input before anything is trained or logged.
@@ -165,6 +150,13 @@ class EMOS(PGMORL):
             progress_bar: show a tqdm bar over the environment steps.
             preset: named configuration of :data:`emos_plugin.config.PRESETS` ("default", "thesis",
                 "independent"); ``emos_kwargs`` override its values.
+            workers: processes (or Ray actors) that train and evaluate members side by side (>= 1);
+                1 with the default backend trains in this process, member after member.
+            backend: "inline" (this process; the default for workers = 1), "process" (spawned local
+                processes; the default for workers > 1) or "ray" (Ray actors). Parallel backends need
+                ``member_normalizers`` and give the same result for the same seed whatever ``workers`` is
+                (their random streams are drawn per iteration; "inline" keeps one stream for the run).
+            address: Ray cluster address for backend "ray" (default: a local Ray instance).
             **emos_kwargs: fields of :class:`EMOSConfig` (pop_size is PGMORL's argument above).
         """
         known = {f.name for f in fields(EMOSConfig)} - {"pop_size"}
@@ -173,6 +165,9 @@ class EMOS(PGMORL):
             raise ValueError(f"unknown EMOS parameter(s) {sorted(unknown)}; allowed: {sorted(known)}")
         self.config = preset_config(preset, pop_size, **emos_kwargs)
         self.preset = preset
+        self.backend = check_parallel(workers, backend, address, self.config.member_normalizers)
+        self.workers, self.address = int(workers), address
+        self._pool = None
         for name, value in (("num_envs", num_envs), ("steps_per_iteration", steps_per_iteration),
                             ("warmup_iterations", warmup_iterations), ("evolutionary_iterations", evolutionary_iterations),
                             ("num_minibatches", num_minibatches), ("update_epochs", update_epochs)):
@@ -310,9 +305,15 @@ class EMOS(PGMORL):
         norms = [self.member_normalizer(i) for i in members]
         stats = [n.obs_stats() for n in norms]
         seed = self._next_eval_seed()
-        returns, lengths = evaluate_networks([self.agents[i].networks for i in members], self.env_id, stats,
-                                             self.config.num_eval_episodes, self.gamma, seed,
-                                             self.config.deterministic_eval, return_lengths=True)
+        E, det = self.config.num_eval_episodes, self.config.deterministic_eval
+        if self._pool is None:
+            returns, lengths = evaluate_networks([self.agents[i].networks for i in members], self.env_id, stats, E,
+                                                 self.gamma, seed, det, return_lengths=True)
+        else:
+            parts = eval_tasks([self.agents[i].networks.state_dict() for i in members], stats, E, self.workers,
+                               self.gamma, seed, det)
+            returns, lengths = merge_evaluations(parts, self._pool.map("evaluate", [t for _, t in parts]),
+                                                 len(members), E, self.reward_dim)
         self.eval_steps += int(lengths.sum())
         space = self.action_space
         for row, i in enumerate(members):
@@ -505,9 +506,57 @@ class EMOS(PGMORL):
         if self._bar is not None:
             self._bar.update(taken)
 
+    def _train_round(self, members: List[int], iterations: int) -> None:
+        """``iterations`` MOPPO iterations of each of ``members``, interleaved member by member (Algorithm 1);
+        with a worker pool each member's iterations are one task and the members train side by side."""
+        members = [int(i) for i in members]
+        if self._pool is None:
+            for _ in range(iterations):
+                for i in members:
+                    self._train_agent(i)
+            return
+        base, n = self.train_iterations, len(members)
+        max_iterations = max(1, self.total_timesteps // (self.steps_per_iteration * self.num_envs))
+        tasks = []
+        for p, i in enumerate(members):
+            agent = self.agents[i]
+            tasks.append(TrainTask(i, agent.networks.state_dict(), agent.optimizer.state_dict(),
+                                   np.asarray(agent.np_weights, dtype=np.float32), self.normalizers[i].to_list(),
+                                   [base + r * n + p for r in range(iterations)], max_iterations, self.global_step,
+                                   self.start_time))
+        self.train_iterations += iterations * n
+        t0 = time.perf_counter()
+        results = self._pool.map("train", tasks)
+        self.timings["train"] += time.perf_counter() - t0
+        for res in results:
+            agent = self.agents[res.member]
+            agent.networks.load_state_dict(res.network)
+            agent.optimizer.load_state_dict(res.optimizer)
+            self.normalizers[res.member] = NormalizerState.from_list(res.normalizer)
+            self.global_step += res.steps
+            agent.global_step = self.global_step
+            if self.log and res.logs:
+                import wandb
+
+                for row in res.logs:
+                    wandb.log(row)
+            if self._bar is not None:
+                self._bar.update(res.steps)
+        self.normalizers[members[-1]].apply(self.env)  # as after the last member's update in this process
+
+    def _worker_spec(self) -> WorkerSpec:
+        a0 = self.agents[0]
+        moppo = dict(steps_per_iteration=self.steps_per_iteration, num_minibatches=a0.num_minibatches,
+                     update_epochs=self.update_epochs, learning_rate=self.learning_rate, anneal_lr=self.anneal_lr,
+                     clip_coef=self.clip_coef, ent_coef=self.ent_coef, vf_coef=self.vf_coef,
+                     clip_vloss=self.clip_vloss, max_grad_norm=self.max_grad_norm, norm_adv=self.norm_adv,
+                     target_kl=self.target_kl, gae=self.gae, gae_lambda=self.gae_lambda)
+        return WorkerSpec(self.env_id, self.num_envs, self.seed, self.gamma, getattr(self, "experiment_name", "EMOS"),
+                          tuple(self.net_arch), self.config.fresh_starts, bool(self.log), moppo)
+
     def env_steps(self) -> int:
-        """Real environment steps taken by the training sub-environments since construction (this process)."""
-        return sum(e.steps for e in self.env.envs)
+        """Real environment steps taken by the training sub-environments of this process since construction."""
+        return counted_steps(self.env)
 
     def _log_metrics(self, ref_point: np.ndarray, known_pareto_front, extra: dict) -> None:
         front = list(self.archive.evaluations)
@@ -587,13 +636,14 @@ class EMOS(PGMORL):
         self._bar = tqdm(total=total_timesteps, initial=self.global_step, unit="step", desc="EMOS",
                          disable=not self.progress_bar)
         try:
+            if self.backend != "inline":
+                self._pool = make_pool(self.backend, self.workers, self._worker_spec(), self.address)
             if not resumed:
                 self.evaluate_members()
                 self._log_metrics(ref, known_pareto_front, {"phase": 0})
             stop = False
             for it in range(self.warmup_done, self.warmup_iterations):
-                for i in range(self.pop_size):
-                    self._train_agent(i)
+                self._train_round(list(range(self.pop_size)), 1)
                 self.warmup_done = it + 1
                 checkpointer.step(self, self.warmup_done)
                 if callback is not None and callback(self):
@@ -612,6 +662,9 @@ class EMOS(PGMORL):
         finally:
             self._bar.close()
             self._bar = None
+            if self._pool is not None:
+                self._pool.close()
+                self._pool = None
         self.env.close()
         if self.log:
             self.close_wandb()
@@ -639,9 +692,7 @@ class EMOS(PGMORL):
                     self._set_weight(self.agents[i], target[0])
         remaining = (T - self.global_step) // (batch * len(selected))
         iterations = int(min(self.evolutionary_iterations, remaining))
-        for _ in range(iterations):
-            for i in selected:
-                self._train_agent(int(i))
+        self._train_round(selected.tolist(), iterations)
         self.evaluate_members(None if not cfg.member_normalizers else selected.tolist())
         self.compute_fitness(T)
         first = int(selected[0])
@@ -670,9 +721,7 @@ class EMOS(PGMORL):
         self.timings["evolve"] += time.perf_counter() - t0
         children = step.replaced.tolist()
         finetune = int(min(cfg.child_finetune_iterations, (self.total_timesteps - self.global_step) // batch // len(children)))
-        for _ in range(finetune):
-            for i in children:
-                self._train_agent(int(i))
+        self._train_round(children, finetune)
         self.evaluate_members(children)
         dominated = []
         for k, slot in enumerate(children):

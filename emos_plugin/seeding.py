@@ -1,0 +1,27 @@
+"""Seeds derived from (run seed, counter): fresh training start states, evaluation episodes and the
+random streams of one MOPPO iteration run in a worker (README, deviation 17)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+SEED_SPACE = 2**30 - 2**20  # derived seeds (+ sub-env / episode offsets < 2**20) stay inside their half
+TRAIN_SEEDS, EVAL_SEEDS = 0, 2**30  # training resets draw from [0, 2**30), evaluations from [2**30, 2**31)
+_TAGS = {"train": 0, "eval": 1, "torch": 2, "numpy": 3}
+
+
+def derived_seed(seed: int, space: int, counter: int) -> int:
+    """Seed for the ``counter``-th training iteration (space ``TRAIN_SEEDS``) or evaluation (``EVAL_SEEDS``)."""
+    tag = _TAGS["train"] if space == TRAIN_SEEDS else _TAGS["eval"]
+    return int(space + np.random.SeedSequence([int(seed), tag, int(counter)]).generate_state(1)[0] % SEED_SPACE)
+
+
+def iteration_seeds(seed: int, iteration: int) -> tuple[int, int]:
+    """(torch, numpy) seeds of the run-wide ``iteration``-th MOPPO iteration when it runs in a worker.
+
+    Action sampling (torch's global generator) and minibatch shuffling (MOPPO's numpy generator) of
+    that iteration then depend only on (seed, iteration), not on the worker or the order of tasks.
+    """
+    t = np.random.SeedSequence([int(seed), _TAGS["torch"], int(iteration)]).generate_state(1)[0]
+    n = np.random.SeedSequence([int(seed), _TAGS["numpy"], int(iteration)]).generate_state(1)[0]
+    return int(t), int(n)

@@ -1,0 +1,363 @@
+"""Members trained and evaluated side by side: MOPPO iterations and evaluations in worker processes or Ray actors.
+
+A task carries what a member's update needs as tensors and plain values (network and optimizer
+state, weight, normalizer moments, run-wide iteration numbers). A worker owns a vector env built
+as PGMORL builds its own and one MOPPO learner; it loads the task into them, runs the iterations
+and returns the new state. Every random draw of a task is seeded from (run seed, iteration number):
+a result does not depend on which worker ran it, nor on how many workers there are.
+
+Backends: ``"process"`` (spawned local processes, :class:`ProcessPool`) and ``"ray"`` (Ray actors,
+:class:`RayPool`, on a local Ray instance or a cluster at ``address``). This module imports neither
+EMOS nor persistence.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import logging
+import multiprocessing
+import os
+import socket
+import sys
+import types
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
+from typing import Any, Optional
+from urllib.parse import urlparse
+
+import gymnasium as gym
+import mo_gymnasium as mo_gym
+import numpy as np
+import torch as th
+
+from emos_plugin.evaluation import evaluate_networks
+from emos_plugin.normalization import NormalizerState, ObservationStats
+from emos_plugin.seeding import TRAIN_SEEDS, derived_seed, iteration_seeds
+
+logger = logging.getLogger(__name__)
+BACKENDS = ("inline", "process", "ray")
+
+
+class EnvStepCounter(gym.Wrapper):
+    """Counts the ``step`` calls of one training sub-environment (real transitions; vector-env autoreset
+    steps, which MOPPO also counts, are not env steps)."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self.steps = 0
+
+    def step(self, action):
+        """Step the env and count it."""
+        self.steps += 1
+        return self.env.step(action)
+
+
+def counted_steps(vector_env: gym.vector.VectorEnv) -> int:
+    """Real env steps taken by the :class:`EnvStepCounter`-wrapped sub-environments of ``vector_env``."""
+    return sum(e.steps for e in vector_env.envs)
+
+
+@dataclass
+class TrainTask:
+    """``len(iterations)`` MOPPO iterations of one member, in a worker.
+
+    ``iterations`` are run-wide iteration numbers (0-based): they seed the fresh start states, the
+    action sampling and the minibatch order, and drive learning-rate annealing (``k + 1`` of
+    ``max_iterations``). ``network``/``optimizer`` are state dicts; ``normalizer`` is
+    :meth:`NormalizerState.to_list`.
+    """
+
+    member: int
+    network: dict
+    optimizer: dict
+    weight: np.ndarray
+    normalizer: list
+    iterations: list[int]
+    max_iterations: int
+    global_step: int = 0
+    start_time: float = 0.0
+
+
+@dataclass
+class TrainResult:
+    """A member's state after a :class:`TrainTask`, the real env steps it took and MOPPO's wandb rows."""
+
+    member: int
+    network: dict
+    optimizer: dict
+    normalizer: list
+    steps: int
+    logs: list = field(default_factory=list)
+
+
+@dataclass
+class EvalTask:
+    """An evaluation of some members (:func:`emos_plugin.evaluation.evaluate_networks`): state dicts and frozen
+    observation statistics (:meth:`ObservationStats.to_dict`), one per member."""
+
+    networks: list[dict]
+    obs_stats: list[dict]
+    num_episodes: int
+    gamma: float
+    seed: int
+    deterministic: bool
+
+
+@dataclass(frozen=True)
+class WorkerSpec:
+    """What every worker builds once: the vector env (PGMORL's ``make_env``) and a MOPPO learner."""
+
+    env_id: str
+    num_envs: int
+    seed: Optional[int]
+    gamma: float
+    experiment_name: str
+    net_arch: tuple
+    fresh_starts: bool
+    log: bool
+    moppo: dict  # MOPPO constructor keywords (steps_per_iteration, num_minibatches, learning_rate, ...)
+
+
+@contextlib.contextmanager
+def _captured_wandb(rows: Optional[list]):
+    """Route MOPPO's ``wandb.log`` calls into ``rows`` (the driving process logs them), or drop them (None)."""
+    import morl_baselines.common.evaluation as mb_eval
+    import morl_baselines.single_policy.ser.mo_ppo as mb_ppo
+
+    shim = types.SimpleNamespace(log=(lambda row, *a, **k: rows.append(dict(row))) if rows is not None
+                                 else (lambda *a, **k: None))
+    saved = mb_ppo.wandb, mb_eval.wandb
+    mb_ppo.wandb = mb_eval.wandb = shim
+    try:
+        yield
+    finally:
+        mb_ppo.wandb, mb_eval.wandb = saved
+
+
+class MemberWorker:
+    """One worker: a vector env and a MOPPO learner that takes on any member's state for a task."""
+
+    def __init__(self, spec: WorkerSpec):
+        from morl_baselines.single_policy.ser.mo_ppo import MOPPO, MOPPONet, make_env
+
+        self.spec = spec
+        base = spec.seed if spec.seed is not None else 0
+        self.env = mo_gym.wrappers.vector.MOSyncVectorEnv(
+            [make_env(spec.env_id, base + i, i, spec.experiment_name, spec.gamma) for i in range(spec.num_envs)])
+        self.env.envs = [EnvStepCounter(e) for e in self.env.envs]
+        obs_shape = self.env.single_observation_space.shape
+        action_shape = self.env.single_action_space.shape
+        self.reward_dim = self.env.envs[0].unwrapped.reward_space.shape[0]
+        self._net = lambda: MOPPONet(obs_shape, action_shape, self.reward_dim, list(spec.net_arch))
+        self.agent = MOPPO(0, self._net(), np.full(self.reward_dim, 1.0 / self.reward_dim, dtype=np.float32),
+                           self.env, log=spec.log, gamma=spec.gamma, device="cpu", seed=spec.seed,
+                           rng=np.random.default_rng(spec.seed), **spec.moppo)
+        self._eval_nets: list = []
+
+    def train(self, task: TrainTask) -> TrainResult:
+        """Run the task's iterations on the member's state; returns the new state (copies)."""
+        agent, spec = self.agent, self.spec
+        agent.id = task.member
+        agent.networks.load_state_dict(task.network)
+        agent.optimizer.load_state_dict(task.optimizer)
+        w = np.asarray(task.weight, dtype=np.float32)
+        agent.change_weights(w)
+        agent.np_weights = w
+        NormalizerState.from_list(task.normalizer).apply(self.env)
+        before = counted_steps(self.env)
+        rows: Optional[list] = [] if spec.log else None
+        with _captured_wandb(rows), contextlib.redirect_stdout(io.StringIO()):  # MOPPO.train prints its SPS
+            for k in task.iterations:
+                agent.global_step = task.global_step + counted_steps(self.env) - before
+                if spec.seed is None:
+                    agent.seed = None
+                else:
+                    agent.seed = derived_seed(spec.seed, TRAIN_SEEDS, k) if spec.fresh_starts else spec.seed
+                    torch_seed, numpy_seed = iteration_seeds(spec.seed, k)
+                    th.manual_seed(torch_seed)
+                    agent.np_random = np.random.default_rng(numpy_seed)
+                agent.train(task.start_time, k + 1, task.max_iterations)
+        return TrainResult(task.member, {k: v.clone() for k, v in agent.networks.state_dict().items()},
+                           _clone_optimizer_state(agent.optimizer.state_dict()),
+                           NormalizerState.capture(self.env).to_list(), counted_steps(self.env) - before, rows or [])
+
+    def evaluate(self, task: EvalTask) -> tuple[np.ndarray, np.ndarray]:
+        """(returns (P, E, m), lengths (P, E)) of the task's members over its episodes."""
+        while len(self._eval_nets) < len(task.networks):
+            self._eval_nets.append(self._net())
+        nets = self._eval_nets[:len(task.networks)]
+        for net, state in zip(nets, task.networks):
+            net.load_state_dict(state)
+        stats = [ObservationStats(**s) for s in task.obs_stats]
+        if not task.deterministic and self.spec.seed is not None:
+            th.manual_seed(task.seed)
+        return evaluate_networks(nets, self.spec.env_id, stats, task.num_episodes, task.gamma, task.seed,
+                                 task.deterministic, return_lengths=True)
+
+    def ping(self) -> int:
+        """The worker's process id (a liveness check)."""
+        return os.getpid()
+
+
+def _clone_optimizer_state(state: dict) -> dict:
+    out = {"param_groups": [dict(g) for g in state["param_groups"]], "state": {}}
+    for key, s in state["state"].items():
+        out["state"][key] = {k: (v.clone() if isinstance(v, th.Tensor) else v) for k, v in s.items()}
+    return out
+
+
+def eval_tasks(networks: list[dict], stats: list[ObservationStats], num_episodes: int, workers: int, gamma: float,
+               seed: int, deterministic: bool) -> list[tuple[list[int], EvalTask]]:
+    """Split an evaluation of P members into up to ``workers`` tasks of whole members; returns (member rows, task).
+
+    Episodes are not split: a policy's forward pass over a batch of E observations can differ in the
+    last float bits from batches of other sizes, and a member's returns must not depend on ``workers``.
+    """
+    plain = [s.to_dict() for s in stats]
+    chunks = [list(map(int, c)) for c in np.array_split(np.arange(len(networks)), workers) if len(c)]
+    return [(rows, EvalTask([networks[r] for r in rows], [plain[r] for r in rows], num_episodes, gamma, seed,
+                            deterministic)) for rows in chunks]
+
+
+def merge_evaluations(parts: list[tuple[list[int], EvalTask]], results: list[tuple], P: int, E: int, m: int):
+    """Inverse of :func:`eval_tasks`: (P, E, m) returns and (P, E) lengths from the tasks' results."""
+    returns, lengths = np.zeros((P, E, m)), np.zeros((P, E), dtype=np.int64)
+    for (rows, _), (ret, length) in zip(parts, results):
+        returns[rows], lengths[rows] = ret, length
+    return returns, lengths
+
+
+# ----------------------------------------------------------------------------------------- local processes
+_WORKER: Optional[MemberWorker] = None
+
+
+def _die_with_parent() -> None:
+    """Linux: the worker gets SIGKILL when the process that spawned it dies (no orphans after a kill -9)."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+        import signal
+
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+
+
+def _init_process(spec: WorkerSpec, parent: int) -> None:
+    global _WORKER
+    _die_with_parent()
+    if os.getppid() != parent:  # the parent died before prctl took effect
+        os._exit(1)
+    th.set_num_threads(1)
+    _WORKER = MemberWorker(spec)
+
+
+def _call(method: str, task: Any) -> Any:
+    return getattr(_WORKER, method)(task)
+
+
+class ProcessPool:
+    """``workers`` spawned local processes, one :class:`MemberWorker` each."""
+
+    def __init__(self, spec: WorkerSpec, workers: int):
+        self.workers = workers
+        self._executor = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                                             initializer=_init_process, initargs=(spec, os.getpid()))
+
+    def map(self, method: str, tasks: list) -> list:
+        """Results of ``MemberWorker.<method>(task)`` for every task, in order."""
+        try:
+            return list(self._executor.map(_call, [method] * len(tasks), tasks))
+        except BrokenProcessPool as err:
+            raise RuntimeError(f"an EMOS worker process died ({err}); the run's state is that of its last "
+                               "checkpoint") from None
+
+    def close(self) -> None:
+        """Stop the processes."""
+        self._executor.shutdown(wait=True, cancel_futures=True)
+
+
+# ----------------------------------------------------------------------------------------- Ray
+def check_ray_address(address: Optional[str], timeout: float = 5.0) -> None:
+    """Refuse (``ValueError``) a Ray ``address`` (``host:port`` or ``ray://host:port``) where nothing answers."""
+    if address in (None, "auto", "local"):
+        return
+    parsed = urlparse(address if "://" in address else f"tcp://{address}")
+    if not parsed.hostname or parsed.port is None:
+        raise ValueError(f"address must be 'host:port' or 'ray://host:port' (a Ray cluster); got {address!r}")
+    try:
+        socket.create_connection((parsed.hostname, parsed.port), timeout=timeout).close()
+    except OSError as err:
+        raise ValueError(f"address: no Ray cluster answers at {address} ({err}); start one with `ray start --head` "
+                         "or leave address unset for a local Ray instance") from None
+
+
+class RayPool:
+    """``workers`` Ray actors (1 CPU each), one :class:`MemberWorker` each; starts a local Ray instance
+    when none is running and no ``address`` is given."""
+
+    def __init__(self, spec: WorkerSpec, workers: int, address: Optional[str] = None):
+        import ray
+        from ray.util import ActorPool
+
+        self._ray, self.workers = ray, workers
+        self._owns_ray = not ray.is_initialized()
+        if self._owns_ray:
+            kwargs = {"num_cpus": workers} if address is None else {}
+            ray.init(address=address, include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING,
+                     **kwargs)
+        actor = ray.remote(num_cpus=1)(_RayWorker)
+        self._actors = [actor.remote(spec) for _ in range(workers)]
+        self._pool = ActorPool(self._actors)
+
+    def map(self, method: str, tasks: list) -> list:
+        """Results of ``MemberWorker.<method>(task)`` for every task, in order."""
+        return list(self._pool.map(lambda a, t: a.call.remote(method, t), tasks))
+
+    def close(self) -> None:
+        """Kill the actors (and the local Ray instance this pool started)."""
+        for a in self._actors:
+            self._ray.kill(a)
+        if self._owns_ray:
+            self._ray.shutdown()
+
+
+class _RayWorker:
+    def __init__(self, spec: WorkerSpec):
+        th.set_num_threads(1)
+        self.worker = MemberWorker(spec)
+
+    def call(self, method: str, task: Any) -> Any:
+        return getattr(self.worker, method)(task)
+
+
+def make_pool(backend: str, workers: int, spec: WorkerSpec, address: Optional[str] = None):
+    """The pool of ``backend`` ("process" or "ray") with ``workers`` workers."""
+    if backend == "process":
+        return ProcessPool(spec, workers)
+    if backend == "ray":
+        return RayPool(spec, workers, address)
+    raise ValueError(f"backend must be one of {list(BACKENDS[1:])} for a worker pool; got {backend!r}")
+
+
+def check_parallel(workers: int, backend: Optional[str], address: Optional[str], member_normalizers: bool) -> str:
+    """Validate the parallel settings (``ValueError`` naming the parameter); returns the backend to use."""
+    if isinstance(workers, bool) or int(workers) != workers or workers < 1:
+        raise ValueError(f"workers must be an integer >= 1; got {workers!r}")
+    backend = backend or ("inline" if workers == 1 else "process")
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {list(BACKENDS)}; got {backend!r}")
+    if backend == "inline" and workers > 1:
+        raise ValueError(f"backend 'inline' trains in this process (workers = 1); got workers={workers}")
+    if address is not None and backend != "ray":
+        raise ValueError(f"address is the Ray cluster of backend 'ray'; got backend={backend!r}")
+    if backend != "inline" and not member_normalizers:
+        raise ValueError("workers > 1 or backend 'process'/'ray' needs member_normalizers=True (shared normalizer "
+                         "statistics are updated by every member in turn, which parallel members cannot do)")
+    if backend == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise ValueError("backend 'ray' needs Ray: pip install 'emos-plugin[ray]' (or pip install 'ray[default]')") from None
+        check_ray_address(address)
+    return backend
