@@ -43,6 +43,11 @@ def add_train_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--checkpoint-dir", default=None,
                    help="write DIR/latest.pt atomically after every --checkpoint-every warm-up iterations/generations")
     p.add_argument("--checkpoint-every", type=int, default=1, help="checkpoint interval (default: 1)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="processes (or Ray actors) training members side by side (default: 1, this process)")
+    p.add_argument("--backend", choices=["inline", "process", "ray"], default=None,
+                   help="where members train: inline (default for --workers 1), process (default otherwise), ray")
+    p.add_argument("--address", default=None, help="Ray cluster address for --backend ray (default: local Ray)")
     again = p.add_mutually_exclusive_group()
     again.add_argument("--resume", action="store_true",
                        help="continue from --checkpoint-dir/latest.pt if it exists (same arguments as the first run)")
@@ -75,8 +80,15 @@ def check_checkpoint_dir(folder: Path, env: str, resume: bool, overwrite: bool) 
 def cmd_train(args: argparse.Namespace) -> int:
     from emos_plugin import EMOS
     from emos_plugin.plotting import objective_names, plot_fronts, write_front_csv
+    from emos_plugin.config import preset_config
     from emos_plugin.preflight import check_env_id, check_output_dir
+    from emos_plugin.workers import check_parallel
 
+    try:
+        check_parallel(args.workers, args.backend, args.address,
+                       preset_config(args.preset, args.pop_size).member_normalizers)
+    except ValueError as err:
+        raise ValueError(f"--workers/--backend/--address: {err}") from None
     need = args.warmup_iterations * args.pop_size * args.num_envs * args.steps_per_iteration
     if args.steps < need:  # the same check as EMOS.check_train_args, before a wandb run is opened
         raise ValueError(f"total_timesteps must be >= {need} for the warm-up (warmup_iterations x pop_size x "
@@ -97,7 +109,8 @@ def cmd_train(args: argparse.Namespace) -> int:
                  steps_per_iteration=args.steps_per_iteration, warmup_iterations=args.warmup_iterations,
                  evolutionary_iterations=args.evolutionary_iterations, gamma=args.gamma,
                  log=args.wandb_mode != "disabled", wandb_mode=args.wandb_mode, wandb_dir=str(out),
-                 project_name=args.project, progress_bar=not args.no_progress, preset=args.preset)
+                 project_name=args.project, progress_bar=not args.no_progress, preset=args.preset,
+                 workers=args.workers, backend=args.backend, address=args.address)
     ref = np.array(args.ref_point if args.ref_point is not None else [-100.0] * agent.reward_dim)
     agent.check_train_args(args.steps, ref)  # fail before training starts
     agent.train(args.steps, ref_point=ref, checkpoint_dir=args.checkpoint_dir, checkpoint_every=args.checkpoint_every,
@@ -110,7 +123,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     from morl_baselines.common.performance_indicators import cardinality, expected_utility, hypervolume, sparsity
     from morl_baselines.common.weights import equally_spaced_weights
 
-    summary = {"env": args.env, "seed": args.seed, "preset": agent.preset, "global_step": agent.global_step,
+    summary = {"env": args.env, "seed": args.seed, "preset": agent.preset, "workers": agent.workers,
+               "backend": agent.backend, "global_step": agent.global_step,
                "eval_steps": agent.eval_steps, "generations": agent.generation,
                "children_dominated_share": agent.children_dominated_share(),
                "hypervolume": hypervolume(ref, list(front)), "sparsity": sparsity(list(front)),

@@ -237,6 +237,7 @@ class EMOS(PGMORL):
         """PGMORL's configuration plus EMOS's own (logged to wandb)."""
         conf = super().get_config()
         conf.update({f"emos_{k}": v for k, v in self.config.to_dict().items()})
+        conf.update({"emos_workers": self.workers, "emos_backend": self.backend})
         return conf
 
     def setup_wandb(self, project_name: str, experiment_name: str, entity: Optional[str] = None,

@@ -161,3 +161,14 @@ def test_a_parallel_checkpoint_resumes_with_another_worker_count(tiny_kwargs, tm
     resumed = _tiny(tiny_kwargs, backend="process", workers=1)
     resumed.train(tiny_budget(resumed, 3), ref_point=REF, checkpoint_dir=tmp_path, resume=True)
     _same_state(whole, resumed)
+
+
+@pytest.mark.slow
+def test_ray_actors_on_a_local_instance_give_the_process_pool_result(tiny_kwargs):
+    runs = []
+    for kw in (dict(backend="ray", workers=2), dict(backend="process", workers=2)):
+        agent = _tiny(tiny_kwargs, **kw)
+        agent.train(tiny_budget(agent, 2), ref_point=REF)
+        runs.append(agent)
+    assert runs[0].generation == 2
+    _same_state(*runs)

@@ -24,6 +24,10 @@ class EMOSAdapter(Adapter):
         super().__init__(spec, env, seed)
         with counted_moppo_envs(self.train_count):
             self.agent = self.make_agent()
+        if self.agent.backend != "inline":  # the protocol counts env steps in the run's own process
+            raise ValueError(f"{spec.label}: benchmark runs train EMOS in the run's process (workers = 1, backend "
+                             f"'inline'); got workers={self.agent.workers}, backend={self.agent.backend!r}. Run "
+                             "several runs side by side with the runner's --workers instead")
 
     def make_agent(self):
         """The EMOS instance (subclasses may build another EMOS-like class)."""
