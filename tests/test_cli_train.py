@@ -35,3 +35,17 @@ def test_train_rejects_small_budget_before_training(tmp_path, capsys):
     assert err.value.code == 2
     assert "total_timesteps must be >= 1024 for the warm-up" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()  # nothing written, no wandb run opened
+
+
+@pytest.mark.parametrize("extra, needle", [
+    (["--workers", "0"], "--workers/--backend/--address: workers must be an integer >= 1"),
+    (["--workers", "2", "--preset", "thesis"], "needs member_normalizers=True"),
+    (["--workers", "2", "--backend", "ray", "--address", "127.0.0.1:1"], "no Ray cluster answers at 127.0.0.1:1"),
+])
+def test_train_rejects_bad_parallel_settings_before_any_folder(tmp_path, capsys, extra, needle):
+    with pytest.raises(SystemExit) as err:
+        main(["train", "--env", "mo-hopper-2d-v4", "--steps", "100000", "--out", str(tmp_path / "r"),
+              "--wandb-mode", "offline", *TINY, *extra])
+    assert err.value.code == 2
+    assert needle in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
