@@ -11,6 +11,7 @@ established" where the interval includes 1 or 0), and curves over steps with the
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -21,8 +22,10 @@ from benchmarks.stats import compare
 from benchmarks.store import atomic_write_text
 from benchmarks.tables import mean_ci
 
+logger = logging.getLogger(__name__)
 CONTROL = "MOPPO-indep"
 THESIS = "EMOS[thesis]"
+DEFAULT = "EMOS"  # the default configuration; its variants (EMOS[NAME]) are also paired with it
 PROTOCOL = "frozen-obs"
 
 
@@ -84,16 +87,16 @@ def env_section(rows: list[dict], env: str, order: list[str]) -> str:
             _cell([x[0] for x in rng], 1), _cell([x[1] for x in rng], 1),
             _cell([r["dominated"] for r in rs], 2), _cell([r["train_steps"] for r in rs], 0),
             _cell([r["eval_steps"] for r in rs], 0), _cell([r["sps"] for r in rs], 0)]) + " |")
-    for ref in (CONTROL, THESIS):
+    for ref in (CONTROL, THESIS, DEFAULT):
         base = {r["seed"]: r for r in g if r["label"] == ref}
-        if not base:
+        if not base or (ref == DEFAULT and not [lab for lab in labels if lab.startswith("EMOS[") and lab != THESIS]):
             continue
         out += ["", f"Paired with {ref} on the same seeds: ratio of mean hypervolumes with Fieller's 95% interval, "
                     "mean EUM difference with a 95% t interval; \"not established\" where the interval includes 1 "
                     "(ratio) or 0 (difference).", "",
                 f"| configuration | HV / {ref} HV | EUM - {ref} EUM |", "|---|---|---|"]
         for lab in labels:
-            if lab == ref or (ref == THESIS and lab == CONTROL):
+            if lab == ref or (ref == THESIS and lab == CONTROL) or (ref == DEFAULT and lab in (CONTROL, THESIS)):
                 continue
             rs = {r["seed"]: r for r in g if r["label"] == lab}
             hv = paired({s: r["hv"] for s, r in rs.items()}, {s: r["hv"] for s, r in base.items()}, "hypervolume")
@@ -102,13 +105,34 @@ def env_section(rows: list[dict], env: str, order: list[str]) -> str:
     return "\n".join(out)
 
 
-def build_ablation(dir_: str | Path, out: str | Path, figures: str | Path | None = None,
+def load_folders(dirs: list[str | Path]):
+    """Finished records and evaluation rows of several results folders; a (configuration, env, seed) found in
+    more than one folder is taken from the last folder that has it (logged)."""
+    import pandas as pd
+
+    records: dict[tuple, dict] = {}
+    evals = []
+    for d in dirs:
+        recs, ev, _ = _load(Path(d))
+        for r in recs:
+            key = (r["task"]["label"], r["task"]["env"]["env_id"], int(r["task"]["seed"]))
+            if key in records:
+                logger.warning("%s seed %d on %s: using %s (also in an earlier folder)", key[0], key[2], key[1], d)
+            records[key] = r
+        evals.append(ev)
+    ev = pd.concat(evals, ignore_index=True)
+    kept = {r["run_id"] for r in records.values()}
+    return list(records.values()), ev[ev["run_id"].isin(kept)] if "run_id" in ev else ev
+
+
+def build_ablation(dirs: str | Path | list, out: str | Path, figures: str | Path | None = None,
                    thesis_dir: str | Path | None = None, order: list[str] | None = None) -> Path:
-    """Write the ablation tables (markdown, to ``out``) and curve figures (PNG, to ``figures``) of a results folder."""
-    dir_, out = Path(dir_), Path(out)
+    """Write the ablation tables (markdown, to ``out``) and curve figures (PNG, to ``figures``) of results folders."""
+    dirs = [dirs] if isinstance(dirs, (str, Path)) else list(dirs)
+    out = Path(out)
     figures = Path(figures) if figures is not None else out.parent / "figures"
     thesis = Path(thesis_dir) if thesis_dir is not None else THESIS_DIR
-    records, ev, _ = _load(dir_)
+    records, ev = load_folders(dirs)
     rows = _run_rows(records)
     order = order or ["EMOS", "EMOS[thesis]", CONTROL]
     env_cfg = load_toml("envs").get("envs", {})

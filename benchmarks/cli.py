@@ -149,7 +149,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 def add_ablation_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("ablation", help="per-seed ablation tables against the independent-MOPPO control")
-    p.add_argument("dir", help="results folder of `run`")
+    p.add_argument("dir", nargs="+", help="results folder(s) of `run` (a run found in several: the last folder's)")
     p.add_argument("--out", required=True, help="markdown file to write (e.g. docs/ablation-results.md)")
     p.add_argument("--figures", default=None, help="folder of the curve figures (default: OUT's folder/figures)")
     p.add_argument("--thesis-curves", default=None, help="folder of the thesis's curves (default: shared reference)")
