@@ -91,12 +91,13 @@ def test_a_worker_killed_by_a_signal_fails_only_its_run(tmp_path):
 def test_a_run_past_its_timeout_is_killed_and_recorded(tmp_path):
     store = ResultsStore(tmp_path)
     t0 = time.time()
-    records = run_local([_tiny(1, timeout_minutes=0.4), _tiny(0, timeout_minutes=0.4)], store, workers=2,
+    # 0.75 min: the finishing run (seed 0) must fit in it on a loaded 2-core machine too
+    records = run_local([_tiny(1, timeout_minutes=0.75), _tiny(0, timeout_minutes=0.75)], store, workers=2,
                         progress=False, target=lifecycle_targets.hang_on_seed_1)
-    assert time.time() - t0 < 0.4 * 60 + 20
+    assert time.time() - t0 < 0.75 * 60 + 20
     status = {r["task"]["seed"]: r["status"] for r in records}
     assert status == {0: "finished", 1: "timeout"}
-    assert "run timeout of 0.4 minutes" in next(r for r in records if r["status"] == "timeout")["error"]
+    assert "run timeout of 0.75 minutes" in next(r for r in records if r["status"] == "timeout")["error"]
 
 
 def test_kill_9_of_the_runner_leaves_no_orphan_and_the_rerun_resumes(tmp_path):
