@@ -11,12 +11,15 @@ import time
 from pathlib import Path
 
 import psutil
+import pytest
 
 from benchmarks.backends import run_local
 from benchmarks.store import ResultsStore
 
 import lifecycle_targets
 from benchmark_helpers import task
+
+pytestmark = pytest.mark.slow  # real training runs and process kills: tens of seconds each
 
 ROOT = Path(__file__).resolve().parents[1]
 GRID = ["--algos", "capql", "--envs", "mo-hopper-2d-v4", "--preset", "tiny", "--protocol", "num_episodes=1",

@@ -25,6 +25,7 @@ def task(algo: str, steps: int = 600, **kw) -> RunTask:
 @pytest.mark.parametrize("algo, protocols", [("emos", {"frozen-obs"}), ("pgmorl", {"frozen-obs", "raw-obs"}),
                                              ("pgmorl-frozen", {"frozen-obs"}), ("capql", {"conditioned"}),
                                              ("gpi-ls", {"conditioned"}), ("morld", {"policies"})])
+@pytest.mark.slow
 def test_every_algorithm_on_a_tiny_step_budget(algo, protocols):
     rec = run_one(task(algo))
     assert rec["status"] == "finished", rec.get("traceback")
@@ -110,6 +111,7 @@ def test_code_version_tracks_uncommitted_changes(tmp_path, monkeypatch):
     assert dirty2["dirty"] and dirty3["dirty"] and dirty2["tag"] != dirty3["tag"] != clean["tag"]
 
 
+@pytest.mark.slow
 def test_three_objective_env():
     rec = run_one(task("capql", env=tiny_env("mo-hopper-v4")))
     assert rec["status"] == "finished", rec.get("traceback")

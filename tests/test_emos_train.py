@@ -38,6 +38,7 @@ def test_warmup_weights_span_the_simplex():
 
 
 @pytest.mark.parametrize("env_id", ["mo-hopper-2d-v4", "mo-halfcheetah-v4", "mo-hopper-v4"])
+@pytest.mark.slow
 def test_end_to_end_archive_and_offline_wandb(env_id, tmp_path, tiny_kwargs):
     kw = {**tiny_kwargs, "log": True}
     agent = _run(env_id, wandb_mode="offline", wandb_dir=str(tmp_path), **kw)

@@ -35,6 +35,7 @@ agent.train(total, ref_point=np.array([-100.0, -100.0]), checkpoint_dir=ckpt_dir
 """
 
 
+@pytest.mark.slow
 def test_sigkill_then_resume_finishes_with_valid_archive(tmp_path):
     probe = EMOS("mo-hopper-2d-v4", **KW)
     batch = probe.num_envs * probe.steps_per_iteration
