@@ -196,10 +196,6 @@ class MemberWorker:
         return evaluate_networks(nets, self.spec.env_id, stats, task.num_episodes, task.gamma, task.seed,
                                  task.deterministic, return_lengths=True)
 
-    def ping(self) -> int:
-        """The worker's process id (a liveness check)."""
-        return os.getpid()
-
 
 def _clone_optimizer_state(state: dict) -> dict:
     out = {"param_groups": [dict(g) for g in state["param_groups"]], "state": {}}

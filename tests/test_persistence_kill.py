@@ -35,6 +35,22 @@ agent.train(total, ref_point=np.array([-100.0, -100.0]), checkpoint_dir=ckpt_dir
 """
 
 
+def _kill_after(child: subprocess.Popen, progress, lines: int, seconds: float) -> None:
+    """SIGKILL ``child`` once ``progress`` has ``lines`` lines (it must still be running then)."""
+    try:
+        deadline = time.time() + seconds
+        while time.time() < deadline and child.poll() is None:
+            if progress.exists() and len(progress.read_text().splitlines()) >= lines:
+                break
+            time.sleep(0.05)
+        assert child.poll() is None, f"child ended before the kill: {child.stderr.read().decode()[-2000:]}"
+        os.kill(child.pid, signal.SIGKILL)
+        child.wait(timeout=30)
+    finally:
+        if child.poll() is None:
+            child.kill()
+
+
 @pytest.mark.slow
 def test_sigkill_then_resume_finishes_with_valid_archive(tmp_path):
     probe = EMOS("mo-hopper-2d-v4", **KW)
@@ -45,18 +61,7 @@ def test_sigkill_then_resume_finishes_with_valid_archive(tmp_path):
     env = {**os.environ, "WANDB_MODE": "disabled"}
     child = subprocess.Popen([sys.executable, "-c", CHILD, json.dumps(KW), str(ckpt_dir), str(progress), str(total)],
                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    try:
-        deadline = time.time() + 240
-        while time.time() < deadline and child.poll() is None:
-            if progress.exists() and len(progress.read_text().splitlines()) >= 4:  # warm-up done, 1 generation
-                break
-            time.sleep(0.05)
-        assert child.poll() is None, f"child ended before the kill: {child.stderr.read().decode()[-2000:]}"
-        os.kill(child.pid, signal.SIGKILL)
-        child.wait(timeout=30)
-    finally:
-        if child.poll() is None:
-            child.kill()
+    _kill_after(child, progress, 4, 240)  # warm-up done, 1 generation
     assert child.returncode == -signal.SIGKILL
     text = progress.read_text()
     complete = text.splitlines() if text.endswith("\n") else text.splitlines()[:-1]  # a kill may cut the last line
@@ -120,18 +125,7 @@ def test_sigkill_of_a_two_worker_run_leaves_no_worker_and_resumes_to_the_uninter
     env = {**os.environ, "WANDB_MODE": "disabled"}
     child = subprocess.Popen([sys.executable, str(script), json.dumps(kw), str(ckpt_dir), str(progress), str(total)],
                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    try:
-        deadline = time.time() + 300
-        while time.time() < deadline and child.poll() is None:
-            if progress.exists() and len(progress.read_text().splitlines()) >= 5:  # warm-up done, 2 generations
-                break
-            time.sleep(0.05)
-        assert child.poll() is None, f"child ended before the kill: {child.stderr.read().decode()[-2000:]}"
-        os.kill(child.pid, signal.SIGKILL)
-        child.wait(timeout=30)
-    finally:
-        if child.poll() is None:
-            child.kill()
+    _kill_after(child, progress, 5, 300)  # warm-up done, 2 generations
     workers = json.loads(progress.read_text().splitlines()[0])[3]
     assert len(workers) == 2
     deadline = time.time() + 20
