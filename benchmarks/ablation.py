@@ -3,8 +3,8 @@
 ``python -m benchmarks ablation DIR --out docs/ablation.md`` reads the finished runs of a results
 folder of ``python -m benchmarks run`` (one budget), and writes per env: a table of every
 configuration (final hypervolume, EUM, cardinality, the final population's range per objective,
-the share of children dominated by a parent, train and evaluation steps, steps/s; mean with a 95%
-Student-t interval and the per-seed values), paired comparisons with the control on the same
+the share of children dominated by a parent and of children kept, train and evaluation steps,
+steps/s; mean with a 95% Student-t interval and the per-seed values), paired comparisons with the control on the same
 seeds (ratio of mean hypervolumes with Fieller's interval, EUM difference with a t interval; "not
 established" where the interval includes 1 or 0), and curves over steps with the thesis's curves.
 """
@@ -37,6 +37,8 @@ def _run_rows(records: list[dict]) -> list[dict]:
         rows.append({"label": r["task"]["label"], "env": r["task"]["env"]["env_id"], "seed": int(r["task"]["seed"]),
                      "hv": final["hypervolume"], "eum": final["eum"], "card": final["cardinality"],
                      "range": s.get("population_range"), "dominated": s.get("children_dominated_share"),
+                     # records before child_acceptance existed kept every child
+                     "kept": s.get("children_accepted_share", 1.0 if s.get("children") else None),
                      "children": s.get("children"), "train_steps": r.get("train_steps", r.get("global_step")),
                      "eval_steps": r.get("eval_steps", s.get("eval_steps")), "sps": r.get("steps_per_second"),
                      "train_seconds": r.get("train_seconds"), "code": (r.get("code") or {}).get("tag")})
@@ -74,8 +76,8 @@ def env_section(rows: list[dict], env: str, order: list[str]) -> str:
     labels += sorted({r["label"] for r in g} - set(labels))
     out = [f"### {env}", "",
            "| configuration | seeds | HV | EUM | cardinality | population range obj 1 | population range obj 2 | "
-           "children dominated by a parent | train steps | eval steps | steps/s |",
-           "|---|---|---|---|---|---|---|---|---|---|---|"]
+           "children dominated by a parent | children kept | train steps | eval steps | steps/s |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for lab in labels:
         rs = sorted((r for r in g if r["label"] == lab), key=lambda r: r["seed"])
         rng = [r["range"] or [np.nan, np.nan] for r in rs]
@@ -83,7 +85,7 @@ def env_section(rows: list[dict], env: str, order: list[str]) -> str:
             f"| {lab}", ", ".join(str(r["seed"]) for r in rs), _cell([r["hv"] for r in rs], 0),
             _cell([r["eum"] for r in rs], 1), _cell([r["card"] for r in rs], 1),
             _cell([x[0] for x in rng], 1), _cell([x[1] for x in rng], 1),
-            _cell([r["dominated"] for r in rs], 2), _cell([r["train_steps"] for r in rs], 0),
+            _cell([r["dominated"] for r in rs], 2), _cell([r["kept"] for r in rs], 2), _cell([r["train_steps"] for r in rs], 0),
             _cell([r["eval_steps"] for r in rs], 0), _cell([r["sps"] for r in rs], 0)]) + " |")
     for ref in (CONTROL, THESIS, DEFAULT):
         base = {r["seed"]: r for r in g if r["label"] == ref}

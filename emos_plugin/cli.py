@@ -127,6 +127,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                "backend": agent.backend, "global_step": agent.global_step,
                "eval_steps": agent.eval_steps, "generations": agent.generation,
                "children_dominated_share": agent.children_dominated_share(),
+               "children_accepted_share": agent.children_accepted_share(),
                "hypervolume": hypervolume(ref, list(front)), "sparsity": sparsity(list(front)),
                "eum": expected_utility(list(front), equally_spaced_weights(agent.reward_dim, 50)),
                "cardinality": cardinality(list(front)), "front": front.tolist(),

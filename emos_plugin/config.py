@@ -14,6 +14,7 @@ SELECTION_SCALES = ("raw", "range")
 CROSSOVER_MODES = ("any", "related")
 CHILD_WEIGHTS = ("slot", "gap")
 FITNESS_MODES = ("thesis", "hv-contribution")
+CHILD_ACCEPTANCES = ("always", "hypervolume")
 
 
 def _check_rate(name: str, value: float, *, low_open: bool = False) -> None:
@@ -101,6 +102,12 @@ class EMOSConfig:
         child_weight: "slot" keeps the weight of the member the child replaces (thesis code);
             "gap" gives the child the weight of the front's largest gap and clones the parent nearest
             to that gap (default).
+        child_acceptance: "always" keeps every child in the slot it replaced (thesis, Algorithm 3);
+            "hypervolume" keeps it only if the population's front hypervolume (reference point of
+            ``train``), measured on the child's evaluation after its fine-tune, is not lower than with
+            the member it replaced, and otherwise restores that member (parameters, optimizer,
+            weight, normalizer moments, evaluation). A rejected child stays in the archive if it is
+            non-dominated there; its fine-tune steps stay counted in the budget.
         child_finetune_iterations: MOPPO iterations (each num_envs x steps_per_iteration env steps,
             counted in the budget) of each child on its weight before it is evaluated, >= 0.
         evolution: run the evolutionary step (default); False trains and evaluates only (the
@@ -135,6 +142,7 @@ class EMOSConfig:
     crossover_mode: str = "related"
     child_weight: str = "gap"
     child_finetune_iterations: int = 1
+    child_acceptance: str = "always"
     evolution: bool = True
     num_eval_episodes: int = 5
     deterministic_eval: bool = True
@@ -161,6 +169,7 @@ class EMOSConfig:
         _check_choice("fitness_mode", self.fitness_mode, FITNESS_MODES)
         _check_choice("crossover_mode", self.crossover_mode, CROSSOVER_MODES)
         _check_choice("child_weight", self.child_weight, CHILD_WEIGHTS)
+        _check_choice("child_acceptance", self.child_acceptance, CHILD_ACCEPTANCES)
         _check_int("child_finetune_iterations", self.child_finetune_iterations, 0)
         for name in ("adaptive_mutation", "adaptive_novelty", "protect_updated", "member_normalizers",
                      "fresh_starts", "evolution", "deterministic_eval"):

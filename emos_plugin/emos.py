@@ -728,6 +728,10 @@ class EMOS(PGMORL):
         """Evolve, fine-tune the children (``child_finetune_iterations``), evaluate them, record each against its parents."""
         cfg = self.config
         parent_evals = self.evaluations.copy()
+        judged = cfg.child_acceptance == "hypervolume"
+        if judged and self.ref_point is None:
+            raise ValueError("child_acceptance='hypervolume' needs the reference point of train()")
+        saved = [self._member_state(i) for i in range(self.pop_size)] if judged else None
         t0 = time.perf_counter()
         step = self.evolve(selected.tolist() if cfg.protect_updated else None)
         self.timings["evolve"] += time.perf_counter() - t0
@@ -735,20 +739,54 @@ class EMOS(PGMORL):
         finetune = int(min(cfg.child_finetune_iterations, (self.total_timesteps - self.global_step) // batch // len(children)))
         self._train_round(children, finetune)
         self.evaluate_members(children)
-        dominated = []
+        dominated, accepted = [], []
         for k, slot in enumerate(children):
             pair = step.parent_pairs[k]
-            dom = ev.dominated_by(self.evaluations[slot], parent_evals[pair])
+            child_eval = self.evaluations[slot].copy()
+            dom = ev.dominated_by(child_eval, parent_evals[pair])
+            keep = True
+            if judged:
+                before = self.evaluations.copy()
+                before[slot] = saved[slot]["evaluation"]
+                keep = ev.keeps_hypervolume(before, self.evaluations, self.ref_point)
+                if not keep:
+                    self._restore_member(slot, saved[slot])
             dominated.append(dom)
+            accepted.append(keep)
             self.children.append({"generation": self.generation, "slot": int(slot), "parents": pair,
                                   "parent_evaluations": parent_evals[pair].tolist(),
-                                  "evaluation": self.evaluations[slot].tolist(), "dominated": bool(dom),
+                                  "evaluation": child_eval.tolist(), "dominated": bool(dom),
                                   "crossover": bool(step.crossover[k]), "finetune_iterations": finetune,
-                                  "weight": step.weights[k]})
+                                  "weight": step.weights[k], "accepted": bool(keep)})
         return {"mutation_rate": step.mutation_rates[0], "crossover": int(step.crossover[0]),
                 "replaced": int(step.replaced[0]), "parents": step.parents.tolist(),
-                "child_dominated": int(dominated[0]), "child_weight": step.weights[0],
-                "children_dominated_share": self.children_dominated_share()}
+                "child_dominated": int(dominated[0]), "child_accepted": int(accepted[0]),
+                "child_weight": step.weights[0], "children_dominated_share": self.children_dominated_share()}
+
+    def _member_state(self, i: int) -> dict:
+        """What makes member ``i`` (parameters, optimizer, weight, normalizer moments, origin, evaluation)."""
+        agent = self.agents[i]
+        return {"params": parameters_to_vector(agent.networks.parameters()).detach().clone(),
+                "optimizer": agent.optimizer, "weight": agent.np_weights.copy(), "normalizer": self.normalizers[i].copy(),
+                "root": int(self.roots[i]), "evaluation": self.evaluations[i].copy(),
+                "episodes": self.episode_returns[i].copy(), "eval_seed": int(self.eval_seeds[i])}
+
+    def _restore_member(self, i: int, state: dict) -> None:
+        """Put member ``i`` back to ``state`` of :meth:`_member_state` (a rejected child's slot)."""
+        agent = self.agents[i]
+        with th.no_grad():
+            vector_to_parameters(state["params"], agent.networks.parameters())
+        agent.optimizer = state["optimizer"]
+        self._set_weight(agent, state["weight"])
+        self.normalizers[i], self.roots[i] = state["normalizer"], state["root"]
+        self.evaluations[i], self.episode_returns[i] = state["evaluation"], state["episodes"]
+        self.eval_seeds[i] = state["eval_seed"]
+
+    def children_accepted_share(self) -> float:
+        """Share of all children so far that kept their slot (1 with ``child_acceptance="always"``; nan before any)."""
+        if not self.children:
+            return float("nan")
+        return float(np.mean([c.get("accepted", True) for c in self.children]))
 
     def children_dominated_share(self) -> float:
         """Share of all children so far whose evaluation was dominated by one of their parents' (nan before any)."""

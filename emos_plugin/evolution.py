@@ -52,6 +52,16 @@ def fitness(evaluations: np.ndarray, novelty: np.ndarray, weight: float) -> np.n
     return (1.0 - weight) * e.sum(axis=1) + weight * np.asarray(novelty, dtype=np.float64)
 
 
+def front_hypervolume(points: np.ndarray, ref_point: np.ndarray) -> float:
+    """Hypervolume of ``points`` (P, m) w.r.t. ``ref_point`` (morl-baselines'); points not above it everywhere add 0."""
+    p = np.asarray(points, dtype=np.float64)
+    r = np.asarray(ref_point, dtype=np.float64)
+    if p.ndim != 2 or r.shape != (p.shape[1],):
+        raise ValueError(f"points must be (P, m) and ref_point of length m; got {p.shape}, {r.shape}")
+    q = p[np.all(p > r, axis=1)]
+    return float(hypervolume(r, list(q))) if len(q) else 0.0
+
+
 def hypervolume_contributions(points: np.ndarray, ref_point: np.ndarray) -> np.ndarray:
     """Exclusive hypervolume contribution HV(P) - HV(P without i) of each point w.r.t. ``ref_point``; shape (P,).
 
@@ -60,17 +70,16 @@ def hypervolume_contributions(points: np.ndarray, ref_point: np.ndarray) -> np.n
     ``ref_point`` in every objective contributes 0 (values below 1e-9 of HV(P) are 0).
     """
     p = np.asarray(points, dtype=np.float64)
-    r = np.asarray(ref_point, dtype=np.float64)
-    if p.ndim != 2 or r.shape != (p.shape[1],):
-        raise ValueError(f"points must be (P, m) and ref_point of length m; got {p.shape}, {r.shape}")
-
-    def hv(q: np.ndarray) -> float:
-        q = q[np.all(q > r, axis=1)]
-        return float(hypervolume(r, list(q))) if len(q) else 0.0
-
-    total = hv(p)
-    out = np.array([total - hv(np.delete(p, i, axis=0)) for i in range(len(p))])
+    total = front_hypervolume(p, ref_point)
+    out = np.array([total - front_hypervolume(np.delete(p, i, axis=0), ref_point) for i in range(len(p))])
     return np.where(out > 1e-9 * max(total, 1.0), out, 0.0)
+
+
+def keeps_hypervolume(before: np.ndarray, after: np.ndarray, ref_point: np.ndarray) -> bool:
+    """Whether the population ``after`` a child's insertion (Algorithm 3, line "replace the weakest") has a front
+    hypervolume >= the population ``before`` it (within 1e-9 relative): the acceptance test of a child."""
+    old = front_hypervolume(before, ref_point)
+    return front_hypervolume(after, ref_point) >= old - 1e-9 * max(old, 1.0)
 
 
 def contribution_ranks(contributions: np.ndarray, tiebreak: np.ndarray) -> np.ndarray:

@@ -24,6 +24,7 @@ from emos_plugin import EMOS, EMOSConfig
     ({"novelty_neighbours": "world"}, r"novelty_neighbours must be one of"),
     ({"weight_strategy": "greedy"}, r"weight_strategy must be one of"),
     ({"fitness_mode": "crowding"}, r"fitness_mode must be one of \['thesis', 'hv-contribution'\]"),
+    ({"child_acceptance": "better"}, r"child_acceptance must be one of \['always', 'hypervolume'\]"),
     ({"num_updates": 9}, r"num_updates must be an integer \[1, 4\]"),
     ({"num_eval_episodes": 0}, r"num_eval_episodes must be an integer >= 1"),
     ({"mutation": 0.1}, r"unknown EMOS parameter\(s\) \['mutation'\]"),

@@ -20,3 +20,18 @@ def test_eum_is_a_difference_and_crossing_zero_is_not_established():
 def test_clear_gain_is_reported_higher():
     out = paired({0: 130.0, 1: 131.0, 2: 129.0}, {0: 100.0, 1: 100.5, 2: 99.5}, "hypervolume")
     assert " higher " in out and out.startswith("1.30")
+
+
+def _record(label, summary):
+    final = {"hypervolume": 1.0, "eum": 1.0, "cardinality": 1}
+    return {"task": {"label": label, "env": {"env_id": "e"}, "seed": 0}, "final": {"frozen-obs": final},
+            "algo_summary": summary}
+
+
+def test_children_kept_share_per_run():
+    from benchmarks.ablation import _run_rows
+
+    rows = _run_rows([_record("EMOS[hv-acceptance]", {"children": 4, "children_accepted_share": 0.25}),
+                      _record("EMOS", {"children": 4}),  # a record from before child_acceptance: every child kept
+                      _record("MOPPO-indep", {"children": 0})])
+    assert [r["kept"] for r in rows] == [0.25, 1.0, None]

@@ -442,3 +442,47 @@ def test_hv_fitness_generation_logs_the_contributions_it_ranked_by():
     assert sorted(ranks.tolist()) == list(range(agent.pop_size))
     assert extra["replaced"] not in extra["parents"] and all(ranks[p] >= ranks[extra["replaced"]] for p in extra["parents"])
     assert "hv_contributions" not in _warmed(seed=19).run_generation(REF)  # the thesis mode logs none
+
+
+def _phase_with_hand_fitness(agent, slot_evaluation):
+    """One evolution phase with member 3 the weakest (fitness 3, 2, 1, 0) and ``slot_evaluation`` its evaluation."""
+    agent.fitness_values = np.array([3.0, 2.0, 1.0, 0.0])
+    agent.evaluations[3] = slot_evaluation
+    state = agent._member_state(3)
+    step0 = agent.global_step
+    extra = agent._evolution_phase(np.array([0]), agent.num_envs * agent.steps_per_iteration)
+    return state, step0, extra
+
+
+def test_hv_acceptance_restores_the_member_a_worse_child_replaced():
+    agent = _warmed(seed=20, child_acceptance="hypervolume")
+    before = agent.evaluations.copy()
+    # the replaced member dominates every real policy: any child lowers the population's hypervolume
+    state, step0, extra = _phase_with_hand_fitness(agent, np.array([1e4, 1e4]))
+    child = agent.children[-1]
+    assert extra["replaced"] == 3 and child["accepted"] is False and extra["child_accepted"] == 0
+    with_child = agent.evaluations.copy()
+    with_child[3] = child["evaluation"]
+    before[3] = state["evaluation"]
+    assert not ev.keeps_hypervolume(before, with_child, REF)
+    restored = torch.nn.utils.parameters_to_vector(agent.agents[3].networks.parameters())
+    assert torch.equal(restored, state["params"]) and agent.agents[3].optimizer is state["optimizer"]
+    assert np.array_equal(agent.evaluations[3], [1e4, 1e4]) and np.array_equal(agent.agents[3].np_weights, state["weight"])
+    assert agent.normalizers[3].envs[0]["obs_count"] == state["normalizer"].envs[0]["obs_count"]
+    assert agent.roots[3] == state["root"]
+    assert agent.global_step - step0 > 0  # the rejected child's fine-tune stays counted in the budget
+
+
+def test_hv_acceptance_keeps_a_child_that_does_not_lower_the_front():
+    agent = _warmed(seed=21, child_acceptance="hypervolume")
+    # the replaced member is below the reference point (contributes nothing): any child keeps the front
+    state, _, extra = _phase_with_hand_fitness(agent, np.array([-1e4, -1e4]))
+    child = agent.children[-1]
+    assert child["accepted"] is True and extra["child_accepted"] == 1
+    assert np.array_equal(agent.evaluations[3], child["evaluation"])
+    assert not torch.equal(torch.nn.utils.parameters_to_vector(agent.agents[3].networks.parameters()), state["params"])
+    assert agent.children_accepted_share() == 1.0
+    # the thesis's rule keeps the child in the first case too
+    always = _warmed(seed=20)
+    _phase_with_hand_fitness(always, np.array([1e4, 1e4]))
+    assert always.children[-1]["accepted"] is True and not np.array_equal(always.evaluations[3], [1e4, 1e4])

@@ -123,6 +123,21 @@ def test_hypervolume_contributions_by_hand():
         ev.hypervolume_contributions(front, np.zeros(3))
 
 
+def test_keeps_hypervolume_by_hand():
+    # ref (0, 0): HV{(2,1),(1,2)} = 2*1 + 1*2 - 1*1 = 3
+    pop = np.array([[2.0, 1.0], [1.0, 2.0]])
+    assert ev.front_hypervolume(pop, np.zeros(2)) == pytest.approx(3.0)
+    # a clone of (2,1) in the slot of (1,2): HV 2 < 3, rejected
+    assert not ev.keeps_hypervolume(pop, np.array([[2.0, 1.0], [2.0, 1.0]]), np.zeros(2))
+    # (1.5,2) in that slot: HV = 2*1 + 1.5*2 - 1.5*1 = 3.5 >= 3, kept
+    assert ev.keeps_hypervolume(pop, np.array([[2.0, 1.0], [1.5, 2.0]]), np.zeros(2))
+    # a dominated member replaced by another dominated one: HV unchanged (3), kept
+    three = np.vstack([pop, [[0.5, 0.5]]])
+    assert ev.keeps_hypervolume(three, np.vstack([pop, [[0.4, 0.4]]]), np.zeros(2))
+    # points not above the reference add nothing: HV{(2,1)} w.r.t. (1.5, 0) = 0.5
+    assert ev.front_hypervolume(pop, np.array([1.5, 0.0])) == pytest.approx(0.5)
+
+
 def test_contribution_ranks_break_ties_by_fitness():
     # contributions 2, 0, 1, 0: the two zeros are ordered by the tie-break (3 < 5)
     ranks = ev.contribution_ranks(np.array([2.0, 0.0, 1.0, 0.0]), np.array([0.0, 5.0, 0.0, 3.0]))

@@ -70,11 +70,12 @@ class EMOSAdapter(Adapter):
         return [self.agent.member_obs_stats(i) for i in range(len(self.agent.agents))]
 
     def summary(self) -> dict:
-        """EMOS's own counts: evaluation steps, generations, children dominated by a parent, final population."""
+        """EMOS's own counts: evaluation steps, generations, children dominated by a parent or kept, final population."""
         a = self.agent
         ev = np.asarray(a.evaluations, dtype=np.float64)
         return {"eval_steps": int(a.eval_steps), "generations": int(a.generation), "preset": a.preset,
                 "children": len(a.children), "children_dominated_share": a.children_dominated_share(),
+                "children_accepted_share": a.children_accepted_share(),
                 "population": ev.tolist(), "population_range": np.ptp(ev, axis=0).tolist(),
                 "archive_size": len(a.archive.evaluations), "timings": dict(a.timings)}
 
