@@ -71,6 +71,11 @@ class EMOSConfig:
         exploration_scale: factor of the exploration weight alpha, in [0, 1] (thesis: 0.8, 4.2).
         update_strategy: "worst" updates the lowest selection score S, "best" the highest.
         num_updates: policies updated by MOPPO per generation, in [1, pop_size].
+        base_iterations: MOPPO iterations (each num_envs x steps_per_iteration env steps, counted in
+            the budget) of every member at the start of each generation, on its own weight, >= 0; the
+            selected members' ``evolutionary_iterations`` come on top. 0 trains only the selected
+            members (Algorithm 1; default); 1 gives every member the control's schedule and lets
+            selection decide the extra iterations.
         protect_updated: the members just updated by MOPPO are not replaced by the generation's
             child (when enough other non-elite members remain), so the update is not thrown away.
         regret_reference: "ref_point" (the hypervolume reference point, thesis formula and code) or
@@ -130,6 +135,7 @@ class EMOSConfig:
     exploration_scale: float = 0.8
     update_strategy: str = "worst"
     num_updates: int = 1
+    base_iterations: int = 0
     protect_updated: bool = True
     regret_reference: str = "ideal"
     selection_scale: str = "range"
@@ -159,6 +165,7 @@ class EMOSConfig:
         _check_int("novelty_k", self.novelty_k, 1)
         _check_int("num_updates", self.num_updates, 1, self.pop_size)
         _check_int("num_eval_episodes", self.num_eval_episodes, 1)
+        _check_int("base_iterations", self.base_iterations, 0)
         _check_choice("update_strategy", self.update_strategy, UPDATE_STRATEGIES)
         _check_choice("regret_reference", self.regret_reference, REGRET_REFERENCES)
         _check_choice("uncertainty_mode", self.uncertainty_mode, UNCERTAINTY_MODES)

@@ -519,6 +519,8 @@ class EMOS(PGMORL):
         """``iterations`` MOPPO iterations of each of ``members``, interleaved member by member (Algorithm 1);
         with a worker pool each member's iterations are one task and the members train side by side."""
         members = [int(i) for i in members]
+        if iterations <= 0 or not members:
+            return
         if self._pool is None:
             for _ in range(iterations):
                 for i in members:
@@ -682,6 +684,10 @@ class EMOS(PGMORL):
     def run_generation(self, ref_point: np.ndarray, known_pareto_front=None) -> dict:
         """One generation: select (4.2), update by MOPPO, evaluate, fitness and evolve (4.3), evaluate children.
 
+        With ``base_iterations`` every member first trains that many iterations on its own weight,
+        then the selected members their ``evolutionary_iterations``; selection uses the evaluations
+        the generation started from.
+
         Without ``evolution`` (the independent control) the generation ends after the evaluation.
         Budget: at most ``total_timesteps``; the iterations of a generation and the children's
         fine-tuning are cut to what is left.
@@ -700,16 +706,19 @@ class EMOS(PGMORL):
             if target is not None:
                 for i in selected:
                     self._set_weight(self.agents[i], target[0])
+        base = int(min(cfg.base_iterations, (T - self.global_step) // (batch * self.pop_size)))
+        self._train_round(list(range(self.pop_size)), base)
         remaining = (T - self.global_step) // (batch * len(selected))
         iterations = int(min(self.evolutionary_iterations, remaining))
         self._train_round(selected.tolist(), iterations)
-        self.evaluate_members(None if not cfg.member_normalizers else selected.tolist())
+        self.evaluate_members(None if not cfg.member_normalizers or base > 0 else selected.tolist())
         self.compute_fitness(T)
         first = int(selected[0])
         extra = {
             "selected": first, "selected_all": selected.tolist(), "scores": choice["scores"].tolist(),
             "selected_weight": self.agents[first].np_weights.tolist(),
             "regret": float(choice["regret"][first]), "uncertainty": float(choice["uncertainty"][first]),
+            "base_iterations": base, "iterations": iterations,
             "alpha": choice["alpha"], "beta": 1.0 - choice["alpha"], "omega": self.omega,
             "novelty": float(self.novelty_values[first]), "fitness_max": float(self.fitness_values.max()),
             "fitness_min": float(self.fitness_values.min()), "generation": self.generation,

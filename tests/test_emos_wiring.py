@@ -258,8 +258,10 @@ def test_unseeded_run_stays_unseeded():
     assert agent.agents[0].seed is None
 
 
-def test_step_counter_equals_real_env_steps():
-    agent = _agent(seed=9, evolutionary_iterations=2, num_updates=2, child_finetune_iterations=1)
+@pytest.mark.parametrize("base_iterations", [0, 1])
+def test_step_counter_equals_real_env_steps(base_iterations):
+    agent = _agent(seed=9, evolutionary_iterations=2, num_updates=2, child_finetune_iterations=1,
+                   base_iterations=base_iterations)
     counters = _count_steps(agent)
     batch = agent.num_envs * agent.steps_per_iteration
     total = agent.warmup_steps_needed() + 7 * batch + 37  # does not divide evenly
@@ -356,6 +358,25 @@ def test_independent_control_trains_every_member_on_its_own_weight():
     assert all(not torch.equal(b, torch.nn.utils.parameters_to_vector(a.networks.parameters()))
                for a, b in zip(agent.agents, before))
     assert np.array_equal(agent.roots, np.arange(agent.pop_size))
+
+
+def test_base_iterations_train_every_member_then_the_selected():
+    agent = _warmed(seed=15, base_iterations=1, evolutionary_iterations=2, child_finetune_iterations=1)
+    order, train = [], agent._train_agent
+    agent._train_agent = lambda i: (order.append(i), train(i))
+    before = agent.evaluations.copy()
+    info = agent.run_generation(REF)
+    sel_, child = info["selected"], info["replaced"]
+    assert order == [0, 1, 2, 3, sel_, sel_, child]
+    assert (info["base_iterations"], info["iterations"]) == (1, 2)
+    idle = [i for i in range(agent.pop_size) if i not in (sel_, child)]
+    assert all(not np.array_equal(agent.evaluations[i], before[i]) for i in idle)  # re-evaluated after training
+    # without base iterations only the selected member and the child train
+    plain = _warmed(seed=15, evolutionary_iterations=2, child_finetune_iterations=1)
+    order, train = [], plain._train_agent
+    plain._train_agent = lambda i: (order.append(i), train(i))
+    info = plain.run_generation(REF)
+    assert order == [info["selected"]] * 2 + [info["replaced"]] and info["base_iterations"] == 0
 
 
 def test_children_are_recorded_against_their_parents():
