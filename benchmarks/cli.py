@@ -105,8 +105,7 @@ def build_tasks(args: argparse.Namespace, command: str = "") -> list:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from benchmarks.backends import GridInterrupted, run_local, run_ray
-    from benchmarks.store import ResultsStore
+    from benchmarks.store import grid_lock
 
     if args.address and args.backend != "ray":
         raise ValueError("--address needs --backend ray")
@@ -118,6 +117,14 @@ def cmd_run(args: argparse.Namespace) -> int:
         check_output_dir(Path(args.out) / "wandb", "--out (its wandb folder)")
     if tasks and tasks[0].code["dirty"]:
         logger.warning("the work tree has uncommitted changes: run ids carry %s", tasks[0].code["tag"])
+    with grid_lock(args.out):  # one grid per results folder at a time
+        return _run_grid(args, tasks)
+
+
+def _run_grid(args: argparse.Namespace, tasks: list) -> int:
+    from benchmarks.backends import GridInterrupted, run_local, run_ray
+    from benchmarks.store import ResultsStore
+
     store = ResultsStore(args.out)
     todo = [t for t in tasks if not store.is_finished(t.run_id)]
     logger.info("%d runs in the grid, %d already finished, %d to run", len(tasks), len(tasks) - len(todo), len(todo))

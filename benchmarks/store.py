@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
 import tempfile
 from pathlib import Path
-from typing import Iterable
+from typing import Iterable, Iterator
 
 EVAL_COLUMNS = ("run_id", "algo", "variant", "label", "env", "seed", "budget", "protocol", "global_step",
                 "train_steps", "eval_steps", "train_seconds", "final", "num_candidates", "hypervolume", "eum", "sparsity", "cardinality", "front")
@@ -39,6 +40,37 @@ def _csv_text(columns: Iterable[str], rows: Iterable[dict]) -> str:
     for r in rows:
         w.writerow({k: json.dumps(v) if isinstance(v, (list, dict)) else v for k, v in r.items()})
     return buf.getvalue()
+
+
+@contextlib.contextmanager
+def grid_lock(root: str | Path) -> Iterator[None]:
+    """Hold ``ROOT/.grid.lock`` for one grid: an exclusive ``flock``, released when the holder ends, even by
+    SIGKILL. ``ValueError`` naming ``--out`` and the holder's pid when another grid holds it (no lock where
+    ``fcntl`` is missing)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield
+        return
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    f = open(root / ".grid.lock", "a+")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.seek(0)
+        holder = f.read().strip() or "unknown"
+        f.close()
+        raise ValueError(f"--out {root} is in use by another grid (pid {holder}): wait for it to end, or give this "
+                         "grid another folder (the reports read several folders)") from None
+    try:
+        f.seek(0)
+        f.truncate()
+        f.write(str(os.getpid()))
+        f.flush()
+        yield
+    finally:
+        f.close()
 
 
 class ResultsStore:

@@ -123,3 +123,44 @@ def test_missing_extra_of_an_env_names_the_pip_command(tmp_path, capsys):
     err = capsys.readouterr().err
     assert exc.value.code == 2 and 'in --envs needs a package that is not installed' in err
     assert 'pip install "mo-gymnasium[highway]"' in err and not (tmp_path / "r").exists()
+
+
+def test_a_results_folder_takes_one_grid_at_a_time(tmp_path, capsys):
+    import os
+
+    from benchmarks.store import grid_lock
+
+    argv = _run_args(tmp_path, "--algos", "emos", "--envs", "mo-hopper-2d-v4", "--steps", "10", "--preset", "tiny",
+                     "--wandb-mode", "disabled")
+    with grid_lock(tmp_path / "r"):
+        with pytest.raises(SystemExit) as exc:
+            main(argv)
+        err = capsys.readouterr().err
+        assert exc.value.code == 2 and f"--out {tmp_path / 'r'} is in use by another grid (pid {os.getpid()})" in err
+        assert not (tmp_path / "r" / "runs").exists()  # nothing started
+    with grid_lock(tmp_path / "r"):  # released at the end of the holder's block
+        pass
+
+
+def test_the_lock_of_a_killed_grid_is_released(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from benchmarks.store import grid_lock
+
+    code = ("import sys, time; from benchmarks.store import grid_lock\n"
+            f"with grid_lock({str(tmp_path / 'r')!r}):\n    print('held', flush=True); time.sleep(60)")
+    holder = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True,
+                              cwd=Path(__file__).resolve().parents[1])
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(ValueError, match=rf"in use by another grid \(pid {holder.pid}\)"):
+            with grid_lock(tmp_path / "r"):
+                pass
+    finally:
+        holder.send_signal(signal.SIGKILL)
+        holder.wait()
+    with grid_lock(tmp_path / "r"):  # SIGKILL released it
+        pass
