@@ -15,6 +15,7 @@ CROSSOVER_MODES = ("any", "related")
 CHILD_WEIGHTS = ("slot", "gap")
 FITNESS_MODES = ("thesis", "hv-contribution")
 CHILD_ACCEPTANCES = ("always", "hypervolume")
+REPLACEMENTS = ("weakest", "dominated")
 
 
 def _check_rate(name: str, value: float, *, low_open: bool = False) -> None:
@@ -113,6 +114,10 @@ class EMOSConfig:
             the member it replaced, and otherwise restores that member (parameters, optimizer,
             weight, normalizer moments, evaluation). A rejected child stays in the archive if it is
             non-dominated there; its fine-tune steps stay counted in the budget.
+        replacement: which members a child may replace: "weakest" the least fit non-elite members
+            (Algorithm 3; default); "dominated" only those among them whose point is dominated by (or
+            repeats) another member's, so no point of the population's front is given up; a generation
+            with none creates no child.
         child_finetune_iterations: MOPPO iterations (each num_envs x steps_per_iteration env steps,
             counted in the budget) of each child on its weight before it is evaluated, >= 0.
         evolution: run the evolutionary step (default); False trains and evaluates only (the
@@ -149,6 +154,7 @@ class EMOSConfig:
     child_weight: str = "gap"
     child_finetune_iterations: int = 1
     child_acceptance: str = "always"
+    replacement: str = "weakest"
     evolution: bool = True
     num_eval_episodes: int = 5
     deterministic_eval: bool = True
@@ -177,6 +183,7 @@ class EMOSConfig:
         _check_choice("crossover_mode", self.crossover_mode, CROSSOVER_MODES)
         _check_choice("child_weight", self.child_weight, CHILD_WEIGHTS)
         _check_choice("child_acceptance", self.child_acceptance, CHILD_ACCEPTANCES)
+        _check_choice("replacement", self.replacement, REPLACEMENTS)
         _check_int("child_finetune_iterations", self.child_finetune_iterations, 0)
         for name in ("adaptive_mutation", "adaptive_novelty", "protect_updated", "member_normalizers",
                      "fresh_starts", "evolution", "deterministic_eval"):

@@ -438,14 +438,20 @@ class EMOS(PGMORL):
         the parent it mainly comes from). With ``child_weight="gap"`` the child takes the weight of
         the front's largest gap and comes mainly from the parent nearest to it; with "slot" it keeps
         the replaced member's weight. Members in ``protected`` (the ones just updated, see
-        ``protect_updated``) are not replaced unless fewer than ``num_offspring`` others remain.
+        ``protect_updated``) are not replaced unless fewer than ``num_offspring`` others remain. With
+        ``replacement="dominated"`` only members whose point another member dominates (or repeats) are
+        replaced, at most ``num_offspring`` of them, possibly none.
         """
         cfg, rng = self.config, self.np_random
         parents = ev.select_parents(self.fitness_values, cfg.num_parents)
         exclude = np.union1d(parents, np.asarray(protected if protected is not None else [], dtype=int))
         if self.pop_size - len(exclude) < cfg.num_offspring:
             exclude = parents
-        replaced = ev.select_weakest(self.fitness_values, exclude, cfg.num_offspring)
+        n = cfg.num_offspring
+        if cfg.replacement == "dominated":
+            exclude = np.union1d(exclude, np.flatnonzero(~ev.replaceable(self.evaluations)))
+            n = min(n, self.pop_size - len(exclude))
+        replaced = ev.select_weakest(self.fitness_values, exclude, n) if n > 0 else np.array([], dtype=int)
         target = self.gap_target() if cfg.child_weight == "gap" else None
         step = EvolutionStep(parents, replaced, [], [], [], [], [], [])
         for slot in replaced:
@@ -745,6 +751,9 @@ class EMOS(PGMORL):
         step = self.evolve(selected.tolist() if cfg.protect_updated else None)
         self.timings["evolve"] += time.perf_counter() - t0
         children = step.replaced.tolist()
+        if not children:  # replacement="dominated" and every member on the population's front: no child
+            return {"replaced": -1, "parents": step.parents.tolist(),
+                    "children_dominated_share": self.children_dominated_share()}
         finetune = int(min(cfg.child_finetune_iterations, (self.total_timesteps - self.global_step) // batch // len(children)))
         self._train_round(children, finetune)
         self.evaluate_members(children)

@@ -174,6 +174,17 @@ def dominated_by(point: np.ndarray, others: np.ndarray) -> bool:
     return bool(np.any(np.all(o >= p, axis=1) & np.any(o > p, axis=1)))
 
 
+def replaceable(evaluations: np.ndarray) -> np.ndarray:
+    """Mask of the members whose point is dominated by another member's, or repeats an earlier member's
+    (of identical points the first stays): the ones a child can replace without losing a front point."""
+    e = np.asarray(evaluations, dtype=np.float64)
+    out = np.zeros(len(e), dtype=bool)
+    for i in range(len(e)):
+        others = np.delete(e, i, axis=0)
+        out[i] = dominated_by(e[i], others) or bool(np.any(np.all(e[:i] == e[i], axis=1)))
+    return out
+
+
 def related(roots: np.ndarray, a: int, b: int) -> bool:
     """Whether members a and b descend from the same warm-up member (``roots`` holds each member's origin)."""
     r = np.asarray(roots)

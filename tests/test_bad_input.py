@@ -26,6 +26,7 @@ from emos_plugin import EMOS, EMOSConfig
     ({"fitness_mode": "crowding"}, r"fitness_mode must be one of \['thesis', 'hv-contribution'\]"),
     ({"child_acceptance": "better"}, r"child_acceptance must be one of \['always', 'hypervolume'\]"),
     ({"num_updates": 9}, r"num_updates must be an integer \[1, 4\]"),
+    ({"replacement": "oldest"}, r"replacement must be one of \['weakest', 'dominated'\]"),
     ({"base_iterations": -1}, r"base_iterations must be an integer >= 0"),
     ({"base_iterations": 0.5}, r"base_iterations must be an integer >= 0"),
     ({"num_eval_episodes": 0}, r"num_eval_episodes must be an integer >= 1"),

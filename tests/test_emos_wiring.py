@@ -379,6 +379,38 @@ def test_base_iterations_train_every_member_then_the_selected():
     assert order == [info["selected"]] * 2 + [info["replaced"]] and info["base_iterations"] == 0
 
 
+def _with_evaluations(agent, evaluations):
+    agent.evaluations = np.array(evaluations, dtype=np.float64)
+    agent.compute_fitness(agent.total_timesteps)
+
+
+def test_dominated_replacement_keeps_every_front_point():
+    # fitness = the sum of returns (no novelty), so the least fit member is known by hand
+    agent = _warmed(seed=16, replacement="dominated", adaptive_novelty=False, novelty_weight=0.0)
+    # member 3 is dominated by member 0, and the least fit non-elite: it is the one replaced
+    _with_evaluations(agent, [[200.0, 50.0], [120.0, 150.0], [60.0, 210.0], [150.0, 40.0]])
+    assert agent.evolve().replaced.tolist() == [3]
+    # sums 250, 210, 185, 310: the least fit non-elite (2) is on the front; the dominated member 1 is replaced
+    _with_evaluations(agent, [[200.0, 50.0], [150.0, 60.0], [5.0, 180.0], [210.0, 100.0]])
+    weakest = ev.select_weakest(agent.fitness_values, ev.select_parents(agent.fitness_values, 2))
+    assert weakest.tolist() == [2] and agent.evolve().replaced.tolist() == [1]
+    # a front of four: no child, no fine-tune steps, nothing recorded
+    _with_evaluations(agent, [[200.0, 50.0], [150.0, 120.0], [100.0, 160.0], [40.0, 210.0]])
+    assert agent.evolve().replaced.tolist() == []
+    agent.evaluate_members = lambda members=None: None  # keep the hand-set evaluations through the generation
+    params = [torch.nn.utils.parameters_to_vector(a.networks.parameters()).clone() for a in agent.agents]
+    step, children = agent.global_step, len(agent.children)
+    info = agent._evolution_phase(np.array([0]), agent.num_envs * agent.steps_per_iteration)
+    assert info["replaced"] == -1 and len(agent.children) == children and agent.global_step == step
+    assert all(torch.equal(p, torch.nn.utils.parameters_to_vector(a.networks.parameters()))
+               for p, a in zip(params, agent.agents))
+    # the thesis's rule replaces the least fit member of that front
+    thesis = _warmed(seed=16, adaptive_novelty=False, novelty_weight=0.0)
+    _with_evaluations(thesis, [[200.0, 50.0], [150.0, 120.0], [100.0, 160.0], [40.0, 210.0]])
+    assert thesis.evolve().replaced.tolist() == [int(ev.select_weakest(thesis.fitness_values,
+                                                                       ev.select_parents(thesis.fitness_values, 2))[0])]
+
+
 def test_children_are_recorded_against_their_parents():
     agent = _warmed(seed=14)
     for _ in range(3):

@@ -138,6 +138,16 @@ def test_keeps_hypervolume_by_hand():
     assert ev.front_hypervolume(pop, np.array([1.5, 0.0])) == pytest.approx(0.5)
 
 
+def test_replaceable_members_by_hand():
+    # (3,1) and (1,3) are on the front; (2,0.5) is dominated by (3,1); the second (1,3) repeats the first
+    pop = np.array([[3.0, 1.0], [1.0, 3.0], [2.0, 0.5], [1.0, 3.0]])
+    assert ev.replaceable(pop).tolist() == [False, False, True, True]
+    # a spread front: nothing to replace
+    assert not ev.replaceable(np.array([[3.0, 0.0], [2.0, 2.0], [0.0, 3.0]])).any()
+    # equal in one objective, lower in the other: dominated
+    assert ev.replaceable(np.array([[2.0, 2.0], [2.0, 1.0]])).tolist() == [False, True]
+
+
 def test_contribution_ranks_break_ties_by_fitness():
     # contributions 2, 0, 1, 0: the two zeros are ordered by the tie-break (3 < 5)
     ranks = ev.contribution_ranks(np.array([2.0, 0.0, 1.0, 0.0]), np.array([0.0, 5.0, 0.0, 3.0]))
