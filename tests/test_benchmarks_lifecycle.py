@@ -93,14 +93,15 @@ def test_a_worker_killed_by_a_signal_fails_only_its_run(tmp_path):
 
 def test_a_run_past_its_timeout_is_killed_and_recorded(tmp_path):
     store = ResultsStore(tmp_path)
-    t0 = time.time()
-    # 0.75 min: the finishing run (seed 0) must fit in it on a loaded 2-core machine too
-    records = run_local([_tiny(1, timeout_minutes=0.75), _tiny(0, timeout_minutes=0.75)], store, workers=2,
+    # the hanging run (seed 1) gets 0.25 min; the finishing one (seed 0) a limit no load reaches
+    records = run_local([_tiny(1, timeout_minutes=0.25), _tiny(0, timeout_minutes=10)], store, workers=2,
                         progress=False, target=lifecycle_targets.hang_on_seed_1)
-    assert time.time() - t0 < 0.75 * 60 + 20
     status = {r["task"]["seed"]: r["status"] for r in records}
     assert status == {0: "finished", 1: "timeout"}
-    assert "run timeout of 0.75 minutes" in next(r for r in records if r["status"] == "timeout")["error"]
+    hung = next(r for r in records if r["status"] == "timeout")
+    assert "run timeout of 0.25 minutes" in hung["error"]
+    assert 15 <= hung["total_seconds"] < 15 + 20  # killed at its limit, not when the other run ends
+    assert [r["run_id"] for r in store.records() if r["status"] == "timeout"] == [hung["run_id"]]
 
 
 def test_kill_9_of_the_runner_leaves_no_orphan_and_the_rerun_resumes(tmp_path):
