@@ -23,6 +23,7 @@ from typing import Callable, Sequence
 from tqdm.auto import tqdm
 
 from benchmarks.runner import RunTask, run_one
+from emos_plugin.workers import init_ray
 from benchmarks.store import ResultsStore
 
 logger = logging.getLogger(__name__)
@@ -187,9 +188,8 @@ def run_ray(tasks: Sequence[RunTask], store: ResultsStore, address: str | None =
         raise ValueError("--backend ray needs ray: pip install 'emos-plugin[bench]'") from err
     started = not ray.is_initialized()
     if started:
-        kwargs = {"address": address} if address else {"num_cpus": workers or os.cpu_count() or 1,
-                                                         "include_dashboard": False}
-        ray.init(log_to_driver=False, runtime_env={"env_vars": {v: "1" for v in THREAD_VARS}}, **kwargs)
+        kwargs = {} if address else {"num_cpus": workers or os.cpu_count() or 1}
+        init_ray(address, runtime_env={"env_vars": {v: "1" for v in THREAD_VARS}}, **kwargs)
     remote = ray.remote(num_cpus=1, max_retries=0)(run_one)
     refs = {remote.remote(t): t for t in tasks}
     records, pending = [], list(refs)

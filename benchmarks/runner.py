@@ -219,7 +219,7 @@ def run_one(task: RunTask, on_eval: EvalHook | None = None) -> dict:
     started = time.time()
     record = {"run_id": task.run_id, "task": task.to_dict(), "code": task.code, "command": task.command,
               "versions": package_versions(),
-              "host": platform.node(), "pid": os.getpid(), "started": started, "status": "running"}
+              "host": platform.node(), "pid": os.getpid(), "niceness": os.nice(0), "started": started, "status": "running"}
     evaluator, run = None, None
     try:
         if task.steps is None and task.minutes is None:

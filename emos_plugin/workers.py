@@ -288,6 +288,16 @@ def check_ray_address(address: Optional[str], timeout: float = 5.0) -> None:
                          "or leave address unset for a local Ray instance") from None
 
 
+def init_ray(address: Optional[str] = None, **kwargs: Any) -> None:
+    """``ray.init`` for a cluster at ``address``, or a new local instance whose workers run at the
+    driver's niceness (Ray's default adds 15: ``RAY_worker_niceness``, unless set already)."""
+    import ray
+
+    if address is None:
+        os.environ.setdefault("RAY_worker_niceness", "0")
+    ray.init(address=address, include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING, **kwargs)
+
+
 class RayPool:
     """``workers`` Ray actors (1 CPU each), one :class:`MemberWorker` each; starts a local Ray instance
     when none is running and no ``address`` is given."""
@@ -300,8 +310,7 @@ class RayPool:
         self._owns_ray = not ray.is_initialized()
         if self._owns_ray:
             kwargs = {"num_cpus": workers} if address is None else {}
-            ray.init(address=address, include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING,
-                     **kwargs)
+            init_ray(address, **kwargs)
         actor = ray.remote(num_cpus=1)(_RayWorker)
         self._actors = [actor.remote(spec) for _ in range(workers)]
         self._pool = ActorPool(self._actors)

@@ -64,6 +64,7 @@ def test_ray_backend_on_a_local_instance(tmp_path):
     records = run_ray(tasks, store, workers=2, progress=False)
     assert sorted(r["status"] for r in records) == ["finished", "finished"]
     assert all(r["pid"] != os.getpid() for r in records)  # ran in Ray worker processes
+    assert all(r["niceness"] == os.nice(0) for r in records)  # at the runner's priority, not Ray's +15
     assert set(_records(tmp_path / "ray")) == {t.run_id for t in tasks}
 
 

@@ -1,6 +1,7 @@
 """Parallel members (emos_plugin.workers): validation, task splitting, worker independence, same result for any
 number of workers, the same training plan as the sequential run, resume across worker counts."""
 
+import os
 import socket
 
 import numpy as np
@@ -11,7 +12,7 @@ from emos_plugin import EMOS
 from emos_plugin.normalization import NormalizerState, ObservationStats
 from tests.conftest import tiny_budget
 from emos_plugin.workers import (MemberWorker, ProcessPool, TrainTask, check_parallel, check_ray_address, eval_tasks,
-                                 merge_evaluations)
+                                 init_ray, merge_evaluations)
 
 REF = np.array([-100.0, -100.0])
 
@@ -161,6 +162,18 @@ def test_a_parallel_checkpoint_resumes_with_another_worker_count(tiny_kwargs, tm
     resumed = _tiny(tiny_kwargs, backend="process", workers=1)
     resumed.train(tiny_budget(resumed, 3), ref_point=REF, checkpoint_dir=tmp_path, resume=True)
     _same_state(whole, resumed)
+
+
+@pytest.mark.slow
+def test_a_local_ray_instance_runs_its_workers_at_the_drivers_niceness(monkeypatch):
+    import ray
+
+    monkeypatch.delenv("RAY_worker_niceness", raising=False)
+    init_ray(num_cpus=1)
+    try:
+        assert ray.get(ray.remote(lambda: os.nice(0)).remote()) == os.nice(0)  # a lambda travels by value
+    finally:
+        ray.shutdown()
 
 
 @pytest.mark.slow
