@@ -120,13 +120,24 @@ def _collect(slot: _Slot, timeout_s: float | None) -> dict | None:
     return None
 
 
+def _drained(pending: list, store: ResultsStore) -> bool:
+    """True (and ``pending`` emptied) once a drain of the grid was requested and runs are still queued."""
+    if pending and store.drain_requested():
+        logger.warning("drain requested: %d queued runs not started (re-run the same command to resume them)",
+                       len(pending))
+        pending.clear()
+        return True
+    return False
+
+
 def run_local(tasks: Sequence[RunTask], store: ResultsStore, workers: int | None = None, progress: bool = True,
               target: Callable[[RunTask], dict] = run_one) -> list[dict]:
     """Run ``tasks``, each in its own spawned process, ``workers`` (default: the CPU count) at a time.
 
     ``target`` is the function a worker runs (``run_one``; tests pass others). Every record is saved
-    as soon as its run ends. Raises :class:`GridInterrupted` on SIGINT/SIGTERM after recording the
-    in-flight runs as "interrupted".
+    as soon as its run ends. Once the store's drain is requested no new run starts (the in-flight ones
+    finish). Raises :class:`GridInterrupted` on SIGINT/SIGTERM after recording the in-flight runs as
+    "interrupted".
     """
     workers = max(1, min(workers or os.cpu_count() or 1, len(tasks))) if tasks else 1
     for var in THREAD_VARS:  # inherited by the spawned workers before they import torch
@@ -149,6 +160,7 @@ def run_local(tasks: Sequence[RunTask], store: ResultsStore, workers: int | None
             logger.error("run %s %s: %s", rec["run_id"], rec["status"], rec.get("error"))
     try:
         while pending or running:
+            _drained(pending, store)
             while pending and len(running) < workers:
                 task = pending.pop(0)
                 recv, send = ctx.Pipe(duplex=False)
@@ -157,6 +169,8 @@ def run_local(tasks: Sequence[RunTask], store: ResultsStore, workers: int | None
                 proc.start()
                 send.close()
                 running.append(_Slot(task, proc, recv, time.time()))
+            if not running:
+                break
             wait([s.conn for s in running] + [s.proc.sentinel for s in running], timeout=POLL_SECONDS)
             for slot in list(running):
                 t = slot.task.timeout_minutes
@@ -181,7 +195,8 @@ def run_local(tasks: Sequence[RunTask], store: ResultsStore, workers: int | None
 
 def run_ray(tasks: Sequence[RunTask], store: ResultsStore, address: str | None = None,
             workers: int | None = None, progress: bool = True) -> list[dict]:
-    """Run ``tasks`` as Ray tasks (1 CPU each) on the cluster at ``address``, or on a local Ray instance."""
+    """Run ``tasks`` as Ray tasks (1 CPU each) on the cluster at ``address``, or on a local Ray instance,
+    ``workers`` (default: the cluster's CPUs) submitted at a time; a drain stops submitting."""
     try:
         import ray
     except ImportError as err:  # pragma: no cover - ray is in the bench/dev extras
@@ -191,11 +206,19 @@ def run_ray(tasks: Sequence[RunTask], store: ResultsStore, address: str | None =
         kwargs = {} if address else {"num_cpus": workers or os.cpu_count() or 1}
         init_ray(address, runtime_env={"env_vars": {v: "1" for v in THREAD_VARS}}, **kwargs)
     remote = ray.remote(num_cpus=1, max_retries=0)(run_one)
-    refs = {remote.remote(t): t for t in tasks}
-    records, pending = [], list(refs)
+    slots = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))  # submitted at a time, so a drain can stop
+    queued, refs, records, pending = list(tasks), {}, [], []
     bar = tqdm(total=len(tasks), desc="benchmark grid (ray)", unit="run", disable=not progress)
     try:
-        while pending:
+        while queued or pending:
+            _drained(queued, store)
+            while queued and len(pending) < slots:
+                task = queued.pop(0)
+                ref = remote.remote(task)
+                refs[ref] = task
+                pending.append(ref)
+            if not pending:
+                break
             done, pending = ray.wait(pending, num_returns=1)
             task = refs[done[0]]
             try:

@@ -1,4 +1,4 @@
-"""Command line: ``python -m benchmarks run ...``, ``report DIR``, ``ablation DIR`` and ``tune ...``."""
+"""Command line: ``python -m benchmarks run ...``, ``report DIR``, ``ablation DIR``, ``tune ...`` and ``drain OUT``."""
 
 from __future__ import annotations
 
@@ -126,6 +126,9 @@ def _run_grid(args: argparse.Namespace, tasks: list) -> int:
     from benchmarks.store import ResultsStore
 
     store = ResultsStore(args.out)
+    if store.drain_requested():  # left by a grid that ended before it saw the request
+        logger.warning("removing a stale drain request (%s)", store.drain_file)
+        store.drain_file.unlink()
     todo = [t for t in tasks if not store.is_finished(t.run_id)]
     logger.info("%d runs in the grid, %d already finished, %d to run", len(tasks), len(tasks) - len(todo), len(todo))
     try:
@@ -138,12 +141,32 @@ def _run_grid(args: argparse.Namespace, tasks: list) -> int:
         logger.error("grid stopped by %s; in-flight runs recorded as interrupted; re-run the same command to "
                      "resume", err)
         return 128 + err.signum
+    finally:
+        store.drain_file.unlink(missing_ok=True)
     store.write_tables()
     failed = [r for r in records if r["status"] != "finished"]
     for r in failed:
         logger.error("failed: %s: %s", r["run_id"], r.get("error"))
-    logger.info("%d finished, %d failed; results in %s", len(records) - len(failed), len(failed), args.out)
+    left = len(todo) - len(records)
+    logger.info("%d finished, %d failed%s; results in %s", len(records) - len(failed), len(failed),
+                f", {left} not started (drained)" if left else "", args.out)
     return 1 if failed else 0
+
+
+def add_drain_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("drain", help="let the grid running on a results folder finish its in-flight runs and "
+                                     "start no new one (re-run its command to resume the rest)")
+    p.add_argument("out", metavar="OUT", help="the --out folder of the running grid")
+    p.set_defaults(func=cmd_drain)
+
+
+def cmd_drain(args: argparse.Namespace) -> int:
+    from benchmarks.store import request_drain
+
+    path = request_drain(args.out)
+    logger.info("drain requested (%s): the grid starts no new run and ends once its in-flight runs are recorded",
+                path)
+    return 0
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -262,6 +285,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_report_parser(sub)
     add_ablation_parser(sub)
     add_tune_parser(sub)
+    add_drain_parser(sub)
     return parser
 
 

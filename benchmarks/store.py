@@ -73,6 +73,28 @@ def grid_lock(root: str | Path) -> Iterator[None]:
         f.close()
 
 
+DRAIN_FILE = ".drain"
+
+
+def request_drain(root: str | Path) -> Path:
+    """Ask the grid running on ``root`` to start no new run (``ROOT/.drain``); its in-flight runs finish and
+    are recorded, the queued ones stay for a resume. ``ValueError`` naming ``--out`` when no grid holds it."""
+    import fcntl
+
+    root = Path(root)
+    lock = root / ".grid.lock"
+    if lock.exists():
+        with open(lock, "a+") as f:
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:  # held: a grid is running
+                f.seek(0)
+                holder = f.read().strip() or "unknown"
+                atomic_write_text(root / DRAIN_FILE, holder)
+                return root / DRAIN_FILE
+    raise ValueError(f"--out {root}: no grid is running on this folder (nothing to drain)")
+
+
 class ResultsStore:
     """``DIR/runs/RUN_ID.json`` per run; ``DIR/evaluations.csv`` (one row per run, evaluation point and
     protocol) and ``DIR/runs.csv`` (one row per run) rebuilt from them after every run."""
@@ -81,6 +103,15 @@ class ResultsStore:
         self.root = Path(root)
         self.runs_dir = self.root / "runs"
         self.runs_dir.mkdir(parents=True, exist_ok=True)
+
+    @property
+    def drain_file(self) -> Path:
+        """``ROOT/.drain``: present while a drain of the running grid is requested (:func:`request_drain`)."""
+        return self.root / DRAIN_FILE
+
+    def drain_requested(self) -> bool:
+        """True once :func:`request_drain` asked the grid on this folder to start no new run."""
+        return self.drain_file.exists()
 
     def path(self, run_id: str) -> Path:
         """JSON file of a run."""

@@ -164,3 +164,22 @@ def test_the_lock_of_a_killed_grid_is_released(tmp_path):
         holder.wait()
     with grid_lock(tmp_path / "r"):  # SIGKILL released it
         pass
+
+
+def test_drain_needs_a_running_grid_and_leaves_its_request_for_it(tmp_path, capsys):
+    import os
+
+    from benchmarks.store import ResultsStore, grid_lock
+
+    for folder in (tmp_path / "never-used", tmp_path / "ended"):
+        if folder.name == "ended":
+            with grid_lock(folder):  # a grid that has ended: its lock file stays, released
+                pass
+        with pytest.raises(SystemExit) as exc:
+            main(["drain", str(folder)])
+        assert exc.value.code == 2 and f"--out {folder}: no grid is running" in capsys.readouterr().err
+        assert not (folder / ".drain").exists()
+    with grid_lock(tmp_path / "r"):
+        assert main(["drain", str(tmp_path / "r")]) == 0
+        store = ResultsStore(tmp_path / "r")
+        assert store.drain_requested() and store.drain_file.read_text() == str(os.getpid())

@@ -149,3 +149,30 @@ def test_sigterm_records_in_flight_runs_as_interrupted_and_resume_reruns_them(tm
     assert rec["status"] == "interrupted" and "SIGTERM" in rec["error"]
     assert not ResultsStore(out).is_finished(rec["run_id"])  # a re-run runs it again
     assert json.loads((out / "runs" / f"{rec['run_id']}.json").read_text())["command"].endswith("--steps 100000")
+
+
+def test_drain_lets_the_in_flight_run_finish_starts_no_new_one_and_the_rerun_resumes(tmp_path):
+    from benchmarks.cli import main
+
+    out = tmp_path / "grid"
+    grid = ("--seeds", "0", "1", "--steps", "300")
+    first = _runner(out, *grid)
+    try:
+        _workers_of(first)  # seed 0 in flight, seed 1 queued
+        assert main(["drain", str(out)]) == 0
+        assert first.wait(timeout=300) == 0
+    finally:
+        _cleanup(first)
+    assert "1 queued runs not started" in first.stderr.read().decode()
+    (done,) = ResultsStore(out).records()
+    assert done["status"] == "finished" and done["task"]["seed"] == 0
+    assert not (out / ".drain").exists()  # consumed: the next grid on the folder runs
+    (out / ".drain").write_text("stale")  # as left by a grid that ended before it read the request
+    second = _runner(out, *grid)
+    try:
+        assert second.wait(timeout=300) == 0
+    finally:
+        _cleanup(second)
+    log = second.stderr.read().decode()
+    assert "removing a stale drain request" in log and "2 runs in the grid, 1 already finished, 1 to run" in log
+    assert sorted(r["task"]["seed"] for r in ResultsStore(out).records()) == [0, 1]
