@@ -24,6 +24,8 @@ from benchmarks.tables import mean_ci
 CONTROL = "MOPPO-indep"
 THESIS = "EMOS[thesis]"
 DEFAULT = "EMOS"  # the default configuration; its variants (EMOS[NAME]) are also paired with it
+# EMOS configurations paired also with the control trained as they train (same normalizers and start states)
+SAME_TRAINING = {THESIS: "MOPPO-indep[thesis-training]"}
 PROTOCOL = "frozen-obs"
 
 
@@ -96,13 +98,26 @@ def env_section(rows: list[dict], env: str, order: list[str]) -> str:
                     "(ratio) or 0 (difference).", "",
                 f"| configuration | HV / {ref} HV | EUM - {ref} EUM |", "|---|---|---|"]
         for lab in labels:
-            if lab == ref or (ref == THESIS and lab == CONTROL) or (ref == DEFAULT and lab in (CONTROL, THESIS)):
+            controls = lab == CONTROL or lab.startswith(CONTROL + "[")
+            if lab == ref or (ref != CONTROL and controls) or (ref == DEFAULT and lab == THESIS):
                 continue
-            rs = {r["seed"]: r for r in g if r["label"] == lab}
-            hv = paired({s: r["hv"] for s, r in rs.items()}, {s: r["hv"] for s, r in base.items()}, "hypervolume")
-            eum = paired({s: r["eum"] for s, r in rs.items()}, {s: r["eum"] for s, r in base.items()}, "eum")
-            out.append(f"| {lab} | {hv} | {eum} |")
+            out.append(_paired_row(lab, g, base))
+    pairs = [(e, c) for e, c in SAME_TRAINING.items() if e in labels and c in labels]
+    if pairs:
+        out += ["", "Paired with the control trained the same way (same normalizers and start states, no selection, "
+                    "no evolution), on the same seeds:", "", "| configuration / control | HV ratio | EUM difference |",
+                "|---|---|---|"]
+        for emos_label, control_label in pairs:
+            base = {r["seed"]: r for r in g if r["label"] == control_label}
+            out.append(_paired_row(emos_label, g, base, f"{emos_label} / {control_label}"))
     return "\n".join(out)
+
+
+def _paired_row(label: str, rows: list[dict], base: dict[int, dict], name: str | None = None) -> str:
+    rs = {r["seed"]: r for r in rows if r["label"] == label}
+    hv = paired({s: r["hv"] for s, r in rs.items()}, {s: r["hv"] for s, r in base.items()}, "hypervolume")
+    eum = paired({s: r["eum"] for s, r in rs.items()}, {s: r["eum"] for s, r in base.items()}, "eum")
+    return f"| {name or label} | {hv} | {eum} |"
 
 
 def build_ablation(dirs: str | Path | list, out: str | Path, figures: str | Path | None = None,

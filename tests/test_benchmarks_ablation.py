@@ -35,3 +35,27 @@ def test_children_kept_share_per_run():
                       _record("EMOS", {"children": 4}),  # a record from before child_acceptance: every child kept
                       _record("MOPPO-indep", {"children": 0})])
     assert [r["kept"] for r in rows] == [0.25, 1.0, None]
+
+
+def _run(label, seed, hv, eum=1.0):
+    return {"label": label, "env": "e", "seed": seed, "hv": hv, "eum": eum, "card": 1, "range": None,
+            "dominated": None, "kept": None, "train_steps": 1, "eval_steps": 1, "sps": 1.0}
+
+
+def test_the_thesis_configuration_is_paired_with_the_control_trained_as_it_trains():
+    from benchmarks.ablation import env_section
+
+    rows = [_run(lab, s, hv) for lab, hvs in {"EMOS": (100.0, 110.0, 90.0), "EMOS[thesis]": (120.0, 130.0, 125.0),
+                                               "EMOS[keep-front]": (90.0, 95.0, 80.0),
+                                               "MOPPO-indep": (100.0, 100.0, 100.0),
+                                               "MOPPO-indep[thesis-training]": (60.0, 65.0, 50.0)}.items()
+            for s, hv in enumerate(hvs)]
+    md = env_section(rows, "e", ["EMOS", "EMOS[thesis]", "MOPPO-indep"])
+    same = md.split("Paired with the control trained the same way")[1]
+    expected = paired({0: 120.0, 1: 130.0, 2: 125.0}, {0: 60.0, 1: 65.0, 2: 50.0}, "hypervolume")
+    assert f"| EMOS[thesis] / MOPPO-indep[thesis-training] | {expected} |" in same
+    # the control's variant is a control: paired with MOPPO-indep, not with the EMOS configurations
+    with_default = md.split("Paired with EMOS on the same seeds")[1].split("Paired with")[0]
+    with_control = md.split("Paired with MOPPO-indep on the same seeds")[1].split("Paired with")[0]
+    assert "| MOPPO-indep[thesis-training] |" in with_control and "| EMOS[keep-front] |" in with_default
+    assert "MOPPO-indep" not in with_default.split("|---|---|---|")[1]
