@@ -23,8 +23,8 @@ from typing import Callable, Sequence
 from tqdm.auto import tqdm
 
 from benchmarks.runner import RunTask, run_one
-from emos_plugin.workers import init_ray
 from benchmarks.store import ResultsStore
+from emos_plugin.workers import init_ray
 
 logger = logging.getLogger(__name__)
 THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
