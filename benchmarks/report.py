@@ -132,10 +132,15 @@ def add_igd(ev, references: dict | None = None):
 
 
 def _colors(labels: list[str]) -> dict:
+    """One colour per label: matplotlib's default cycle up to its 10 colours, else the 20 of ``tab20``
+    (so no two of up to 20 labels share a colour)."""
     import matplotlib.pyplot as plt
 
+    labels = sorted(set(labels))
     cycle = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    return {lab: cycle[i % len(cycle)] for i, lab in enumerate(sorted(labels))}
+    if len(labels) > len(cycle):
+        cycle = [plt.get_cmap("tab20")(i) for i in range(20)]
+    return {lab: cycle[i % len(cycle)] for i, lab in enumerate(labels)}
 
 
 def plot_curves(ev, env: str, budget: str, path: Path, thesis_dir: Path | None, thesis_key: str | None) -> Path:

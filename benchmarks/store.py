@@ -10,6 +10,11 @@ import tempfile
 from pathlib import Path
 from typing import Iterable, Iterator
 
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - not POSIX
+    fcntl = None
+
 EVAL_COLUMNS = ("run_id", "algo", "variant", "label", "env", "seed", "budget", "protocol", "global_step",
                 "train_steps", "eval_steps", "train_seconds", "final", "num_candidates", "hypervolume", "eum", "sparsity", "cardinality", "front")
 RUN_COLUMNS = ("run_id", "algo", "variant", "label", "env", "seed", "budget", "commit", "dirty", "status", "error",
@@ -42,24 +47,29 @@ def _csv_text(columns: Iterable[str], rows: Iterable[dict]) -> str:
     return buf.getvalue()
 
 
+def _lock_holder(f) -> str | None:
+    """Take ``f``'s exclusive ``flock`` without waiting: None when taken, else the holder's pid as written in it."""
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.seek(0)
+        return f.read().strip() or "unknown"
+    return None
+
+
 @contextlib.contextmanager
 def grid_lock(root: str | Path) -> Iterator[None]:
     """Hold ``ROOT/.grid.lock`` for one grid: an exclusive ``flock``, released when the holder ends, even by
     SIGKILL. ``ValueError`` naming ``--out`` and the holder's pid when another grid holds it (no lock where
     ``fcntl`` is missing)."""
-    try:
-        import fcntl
-    except ImportError:  # pragma: no cover - not POSIX
+    if fcntl is None:  # pragma: no cover - not POSIX
         yield
         return
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
     f = open(root / ".grid.lock", "a+")
-    try:
-        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        f.seek(0)
-        holder = f.read().strip() or "unknown"
+    holder = _lock_holder(f)
+    if holder is not None:
         f.close()
         raise ValueError(f"--out {root} is in use by another grid (pid {holder}): wait for it to end, or give this "
                          "grid another folder (the reports read several folders)") from None
@@ -79,19 +89,14 @@ DRAIN_FILE = ".drain"
 def request_drain(root: str | Path) -> Path:
     """Ask the grid running on ``root`` to start no new run (``ROOT/.drain``); its in-flight runs finish and
     are recorded, the queued ones stay for a resume. ``ValueError`` naming ``--out`` when no grid holds it."""
-    import fcntl
-
     root = Path(root)
     lock = root / ".grid.lock"
     if lock.exists():
         with open(lock, "a+") as f:
-            try:
-                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:  # held: a grid is running
-                f.seek(0)
-                holder = f.read().strip() or "unknown"
-                atomic_write_text(root / DRAIN_FILE, holder)
-                return root / DRAIN_FILE
+            holder = _lock_holder(f)
+        if holder is not None:  # held: a grid is running
+            atomic_write_text(root / DRAIN_FILE, holder)
+            return root / DRAIN_FILE
     raise ValueError(f"--out {root}: no grid is running on this folder (nothing to drain)")
 
 

@@ -4,7 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from benchmarks.report import build_report
+from benchmarks.report import _colors, build_report
 from benchmarks.store import ResultsStore
 
 ENV = "mo-hopper-2d-v4"
@@ -114,3 +114,11 @@ def test_report_of_several_folders_takes_a_repeated_run_from_the_last(tmp_path):
     assert "2 finished runs" in md and "Results folders:" in md
     assert "13000" in md.replace(",", "") and "11000" not in md.replace(",", "")
     assert "CAPQL" in md  # a run only in the first folder is kept
+
+
+def test_curve_colours_stay_distinct_beyond_the_default_cycle():
+    few = _colors(["EMOS", "MOPPO-indep", "PGMORL"])
+    many = _colors([f"EMOS[v{i}]" for i in range(15)])
+    assert len({str(c) for c in few.values()}) == 3
+    assert len({str(c) for c in many.values()}) == 15  # the default cycle has 10: 5 would repeat
+    assert _colors(["b", "a", "a"]) == _colors(["a", "b"])  # one colour per label, independent of order
