@@ -2,7 +2,8 @@
 
 ``python -m benchmarks ablation DIR --out docs/ablation.md`` reads the finished runs of a results
 folder of ``python -m benchmarks run`` (one budget), and writes per env: a table of every
-configuration (final hypervolume, EUM, cardinality, the final population's range per objective,
+configuration (final hypervolume, EUM, cardinality, the number of candidate policies the final front was
+taken from, the hypervolume of the final population alone, the final population's range per objective,
 the share of children dominated by a parent and of children kept, train and evaluation steps,
 steps/s; mean with a 95% Student-t interval and the per-seed values), paired comparisons with the control on the same
 seeds (ratio of mean hypervolumes with Fieller's interval, EUM difference with a t interval; "not
@@ -16,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.config import load_toml
+from benchmarks.protocol import front_metrics
 from benchmarks.report import THESIS_DIR, _load, plot_curves
 from benchmarks.stats import compare
 from benchmarks.store import atomic_write_text
@@ -38,6 +40,7 @@ def _run_rows(records: list[dict]) -> list[dict]:
         s = r.get("algo_summary", {})
         rows.append({"label": r["task"]["label"], "env": r["task"]["env"]["env_id"], "seed": int(r["task"]["seed"]),
                      "hv": final["hypervolume"], "eum": final["eum"], "card": final["cardinality"],
+                     "candidates": _final_candidates(r), "pop_hv": _population_hv(r),
                      "range": s.get("population_range"), "dominated": s.get("children_dominated_share"),
                      # records before child_acceptance existed kept every child
                      "kept": s.get("children_accepted_share", 1.0 if s.get("children") else None),
@@ -45,6 +48,22 @@ def _run_rows(records: list[dict]) -> list[dict]:
                      "eval_steps": r.get("eval_steps", s.get("eval_steps")), "sps": r.get("steps_per_second"),
                      "train_seconds": r.get("train_seconds"), "code": (r.get("code") or {}).get("tag")})
     return rows
+
+
+def _final_candidates(r: dict) -> int | None:
+    """Number of candidate policies the recorded final front was taken from (archive and population)."""
+    rows = [e for e in r.get("evaluations", []) if e.get("final") and e.get("protocol") == PROTOCOL]
+    return int(rows[-1]["num_candidates"]) if rows and rows[-1].get("num_candidates") is not None else None
+
+
+def _population_hv(r: dict) -> float | None:
+    """Hypervolume (the env's reference point) of the final population alone, on the algorithm's own last
+    evaluation of each member (``algo_summary["population"]``): what training left, without the archive."""
+    pop = (r.get("algo_summary") or {}).get("population")
+    ref = r["task"]["env"].get("ref_point")
+    if not pop or ref is None:
+        return None
+    return front_metrics(np.asarray(pop, dtype=float), ref, 2)["hypervolume"]
 
 
 def _cell(values: list, digits: int) -> str:
@@ -77,15 +96,17 @@ def env_section(rows: list[dict], env: str, order: list[str]) -> str:
     labels = [lab for lab in order if any(r["label"] == lab for r in g)]
     labels += sorted({r["label"] for r in g} - set(labels))
     out = [f"### {env}", "",
-           "| configuration | seeds | HV | EUM | cardinality | population range obj 1 | population range obj 2 | "
-           "children dominated by a parent | children kept | train steps | eval steps | steps/s |",
-           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+           "| configuration | seeds | HV | EUM | cardinality | candidates | population HV | population range obj 1 | "
+           "population range obj 2 | children dominated by a parent | children kept | train steps | eval steps | "
+           "steps/s |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for lab in labels:
         rs = sorted((r for r in g if r["label"] == lab), key=lambda r: r["seed"])
         rng = [r["range"] or [np.nan, np.nan] for r in rs]
         out.append(" | ".join([
             f"| {lab}", ", ".join(str(r["seed"]) for r in rs), _cell([r["hv"] for r in rs], 0),
             _cell([r["eum"] for r in rs], 1), _cell([r["card"] for r in rs], 1),
+            _cell([r.get("candidates") for r in rs], 1), _cell([r.get("pop_hv") for r in rs], 0),
             _cell([x[0] for x in rng], 1), _cell([x[1] for x in rng], 1),
             _cell([r["dominated"] for r in rs], 2), _cell([r["kept"] for r in rs], 2), _cell([r["train_steps"] for r in rs], 0),
             _cell([r["eval_steps"] for r in rs], 0), _cell([r["sps"] for r in rs], 0)]) + " |")
@@ -95,8 +116,9 @@ def env_section(rows: list[dict], env: str, order: list[str]) -> str:
             continue
         out += ["", f"Paired with {ref} on the same seeds: ratio of mean hypervolumes with Fieller's 95% interval, "
                     "mean EUM difference with a 95% t interval; \"not established\" where the interval includes 1 "
-                    "(ratio) or 0 (difference).", "",
-                f"| configuration | HV / {ref} HV | EUM - {ref} EUM |", "|---|---|---|"]
+                    "(ratio) or 0 (difference); the same ratio for the final population's hypervolume.", "",
+                f"| configuration | HV / {ref} HV | EUM - {ref} EUM | population HV / {ref} population HV |",
+                "|---|---|---|---|"]
         for lab in labels:
             controls = lab == CONTROL or lab.startswith(CONTROL + "[")
             if lab == ref or (ref != CONTROL and controls) or (ref == DEFAULT and lab == THESIS):
@@ -105,8 +127,8 @@ def env_section(rows: list[dict], env: str, order: list[str]) -> str:
     pairs = [(e, c) for e, c in SAME_TRAINING.items() if e in labels and c in labels]
     if pairs:
         out += ["", "Paired with the control trained the same way (same normalizers and start states, no selection, "
-                    "no evolution), on the same seeds:", "", "| configuration / control | HV ratio | EUM difference |",
-                "|---|---|---|"]
+                    "no evolution), on the same seeds:", "",
+                "| configuration / control | HV ratio | EUM difference | population HV ratio |", "|---|---|---|---|"]
         for emos_label, control_label in pairs:
             base = {r["seed"]: r for r in g if r["label"] == control_label}
             out.append(_paired_row(emos_label, g, base, f"{emos_label} / {control_label}"))
@@ -117,7 +139,9 @@ def _paired_row(label: str, rows: list[dict], base: dict[int, dict], name: str |
     rs = {r["seed"]: r for r in rows if r["label"] == label}
     hv = paired({s: r["hv"] for s, r in rs.items()}, {s: r["hv"] for s, r in base.items()}, "hypervolume")
     eum = paired({s: r["eum"] for s, r in rs.items()}, {s: r["eum"] for s, r in base.items()}, "eum")
-    return f"| {name or label} | {hv} | {eum} |"
+    pop = paired(*({s: r["pop_hv"] for s, r in d.items() if r.get("pop_hv") is not None} for d in (rs, base)),
+                 "hypervolume")
+    return f"| {name or label} | {hv} | {eum} | {pop} |"
 
 
 def build_ablation(dirs: str | Path | list, out: str | Path, figures: str | Path | None = None,

@@ -1,5 +1,7 @@
 """The ablation report's paired comparisons: what is paired and how it is compared."""
 
+import pytest
+
 from benchmarks.ablation import paired
 from benchmarks.stats import compare
 
@@ -59,3 +61,21 @@ def test_the_thesis_configuration_is_paired_with_the_control_trained_as_it_train
     with_control = md.split("Paired with MOPPO-indep on the same seeds")[1].split("Paired with")[0]
     assert "| MOPPO-indep[thesis-training] |" in with_control and "| EMOS[keep-front] |" in with_default
     assert "MOPPO-indep" not in with_default.split("|---|---|---|")[1]
+
+
+def test_population_hypervolume_and_candidates_per_run():
+    from benchmarks.ablation import _run_rows, env_section
+
+    rec = _record("EMOS", {"population": [[0.0, 0.0], [-50.0, 50.0], [-60.0, -10.0]]})  # the last is dominated
+    rec["task"]["env"]["ref_point"] = [-100.0, -100.0]
+    rec["evaluations"] = [{"final": False, "protocol": "frozen-obs", "num_candidates": 3},
+                          {"final": True, "protocol": "frozen-obs", "num_candidates": 7}]
+    (row,) = _run_rows([rec])
+    # by hand: boxes 100 x 100 (0, 0) and 50 x 150 (-50, 50), overlapping in 50 x 100
+    assert row["pop_hv"] == pytest.approx(10000 + 7500 - 5000)
+    assert row["candidates"] == 7
+    rows = [dict(_run(lab, s, 1.0), pop_hv=v) for lab, vals in {"EMOS": (100.0, 200.0), "MOPPO-indep": (50.0, 50.0)}.items()
+            for s, v in enumerate(vals)]
+    md = env_section(rows, "e", ["EMOS", "MOPPO-indep"])
+    assert f"| EMOS | {paired({0: 1.0, 1: 1.0}, {0: 1.0, 1: 1.0}, 'hypervolume')} |" in md
+    assert paired({0: 100.0, 1: 200.0}, {0: 50.0, 1: 50.0}, "hypervolume") in md  # population HV ratio 3.00
