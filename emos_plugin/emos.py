@@ -756,7 +756,8 @@ class EMOS(PGMORL):
                     "children_dominated_share": self.children_dominated_share()}
         finetune = int(min(cfg.child_finetune_iterations, (self.total_timesteps - self.global_step) // batch // len(children)))
         self._train_round(children, finetune)
-        self.evaluate_members(children)
+        # shared normalizers: the fine-tune moved every member's statistics, so every member is re-evaluated
+        self.evaluate_members(children if cfg.member_normalizers or finetune == 0 else None)
         dominated, accepted = [], []
         for k, slot in enumerate(children):
             pair = step.parent_pairs[k]

@@ -152,7 +152,8 @@ def test_gap_target_on_a_hand_built_front():
 
 
 def test_child_takes_the_gap_weight_and_its_parents_statistics():
-    agent = _warmed(seed=4, child_weight="gap", crossover_mode="related", child_finetune_iterations=0)
+    agent = _warmed(seed=4, child_weight="gap", crossover_mode="related", child_finetune_iterations=0,
+                    member_normalizers=True)
     _hand_front(agent)
     agent.compute_fitness(agent.total_timesteps)
     target = agent.gap_target()
@@ -191,7 +192,7 @@ def test_more_than_two_parents():
 
 # ----------------------------------------------------------------------------------------- normalizers
 def test_idle_member_evaluation_is_unchanged_when_another_member_trains():
-    agent = _warmed(seed=6)
+    agent = _warmed(seed=6, member_normalizers=True)
     nets = [agent.agents[1].networks]
     before = evaluate_networks(nets, agent.env_id, agent.member_obs_stats(1), 2, agent.gamma, 77)
     for _ in range(2):
@@ -207,7 +208,7 @@ def test_idle_member_evaluation_is_unchanged_when_another_member_trains():
 
 
 def test_each_member_trains_with_its_own_statistics():
-    agent = _warmed(seed=6)
+    agent = _warmed(seed=6, member_normalizers=True)
     mine = agent.normalizers[2].copy()
     other = agent.normalizers[3].copy()
     agent._train_agent(2)
@@ -216,8 +217,9 @@ def test_each_member_trains_with_its_own_statistics():
     assert agent.normalizers[3].envs[0]["obs_count"] == other.envs[0]["obs_count"]
 
 
-def test_stored_evaluations_equal_a_rerun_with_own_statistics_and_seeds():
-    agent = _warmed(seed=7)
+@pytest.mark.parametrize("member_normalizers", [False, True])
+def test_stored_evaluations_equal_a_rerun_with_own_statistics_and_seeds(member_normalizers):
+    agent = _warmed(seed=7, member_normalizers=member_normalizers)
     for _ in range(2):
         agent.run_generation(REF)
     for i in range(agent.pop_size):
@@ -337,7 +339,9 @@ def test_presets():
     thesis = _agent(preset="thesis")
     for k, v in PRESETS["thesis"].items():
         assert getattr(thesis.config, k) == v
-    assert EMOSConfig().member_normalizers and not thesis.config.member_normalizers
+    # shared normalizers by default (docs/ablation.md), as in the thesis; fresh starts are the default's own
+    assert not EMOSConfig().member_normalizers and not thesis.config.member_normalizers
+    assert EMOSConfig().fresh_starts and not thesis.config.fresh_starts
     control = _agent(preset="independent")
     assert control.config.num_updates == control.pop_size and not control.config.evolution
     assert _agent(preset="thesis", weight_strategy="keep").config.weight_strategy == "keep"  # overrides win
@@ -346,7 +350,7 @@ def test_presets():
 
 
 def test_independent_control_trains_every_member_on_its_own_weight():
-    agent = _agent(seed=13, preset="independent")
+    agent = _agent(seed=13, preset="independent", member_normalizers=True)
     weights = [a.np_weights.copy() for a in agent.agents]
     before = [torch.nn.utils.parameters_to_vector(a.networks.parameters()).clone() for a in agent.agents]
     batch = agent.num_envs * agent.steps_per_iteration
@@ -424,7 +428,7 @@ def test_children_are_recorded_against_their_parents():
 
 
 def test_normalizer_state_round_trip_through_the_env():
-    agent = _warmed(seed=15)
+    agent = _warmed(seed=15, member_normalizers=True)
     state = agent.normalizers[1]
     state.apply(agent.env)
     again = NormalizerState.capture(agent.env)
@@ -433,8 +437,9 @@ def test_normalizer_state_round_trip_through_the_env():
     assert np.allclose(state.reward_scale(), again.reward_scale())
 
 
-def test_checkpoint_keeps_member_state(tmp_path):
-    agent = _warmed(seed=16)
+@pytest.mark.parametrize("member_normalizers", [False, True])
+def test_checkpoint_keeps_member_state(tmp_path, member_normalizers):
+    agent = _warmed(seed=16, member_normalizers=member_normalizers)
     agent.run_generation(REF)
     path = agent.save(tmp_path / "c.pt")
     loaded = EMOS.load(path)
@@ -508,7 +513,7 @@ def _phase_with_hand_fitness(agent, slot_evaluation):
 
 
 def test_hv_acceptance_restores_the_member_a_worse_child_replaced():
-    agent = _warmed(seed=20, child_acceptance="hypervolume")
+    agent = _warmed(seed=20, child_acceptance="hypervolume", member_normalizers=True)
     before = agent.evaluations.copy()
     # the replaced member dominates every real policy: any child lowers the population's hypervolume
     state, step0, extra = _phase_with_hand_fitness(agent, np.array([1e4, 1e4]))
