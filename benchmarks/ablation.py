@@ -27,7 +27,8 @@ CONTROL = "MOPPO-indep"
 THESIS = "EMOS[thesis]"
 DEFAULT = "EMOS"  # the default configuration; its variants (EMOS[NAME]) are also paired with it
 # EMOS configurations paired also with the control trained as they train (same normalizers and start states)
-SAME_TRAINING = {THESIS: "MOPPO-indep[thesis-training]", "EMOS[shared-norm]": "MOPPO-indep[shared-training]"}
+SAME_TRAINING = {THESIS: "MOPPO-indep[thesis-training]", "EMOS[shared-norm]": "MOPPO-indep[shared-training]",
+                 "EMOS[member-norm]": "MOPPO-indep[member-training]"}
 PROTOCOL = "frozen-obs"
 
 

@@ -48,6 +48,9 @@ def add_train_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--backend", choices=["inline", "process", "ray"], default=None,
                    help="where members train: inline (default for --workers 1), process (default otherwise), ray")
     p.add_argument("--address", default=None, help="Ray cluster address for --backend ray (default: local Ray)")
+    p.add_argument("--member-normalizers", action=argparse.BooleanOptionalAction, default=None,
+                   help="each member owns its normalizer statistics (needed for --workers > 1), or all share one "
+                        "set (default: the preset's; the README's defaults table)")
     again = p.add_mutually_exclusive_group()
     again.add_argument("--resume", action="store_true",
                        help="continue from --checkpoint-dir/latest.pt if it exists (same arguments as the first run)")
@@ -77,6 +80,11 @@ def check_checkpoint_dir(folder: Path, env: str, resume: bool, overwrite: bool) 
             raise ValueError(f"--resume: {latest} was trained on {trained_on}, not --env {env}")
 
 
+def _config_overrides(args: argparse.Namespace) -> dict:
+    """EMOSConfig fields set on the command line (None: the preset's value)."""
+    return {} if args.member_normalizers is None else {"member_normalizers": args.member_normalizers}
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     from emos_plugin import EMOS
     from emos_plugin.plotting import objective_names, plot_fronts, write_front_csv
@@ -86,9 +94,9 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     try:
         check_parallel(args.workers, args.backend, args.address,
-                       preset_config(args.preset, args.pop_size).member_normalizers)
+                       preset_config(args.preset, args.pop_size, **_config_overrides(args)).member_normalizers)
     except ValueError as err:
-        raise ValueError(f"--workers/--backend/--address: {err}") from None
+        raise ValueError(f"--workers/--backend/--address: {err} (--member-normalizers)") from None
     need = args.warmup_iterations * args.pop_size * args.num_envs * args.steps_per_iteration
     if args.steps < need:  # the same check as EMOS.check_train_args, before a wandb run is opened
         raise ValueError(f"total_timesteps must be >= {need} for the warm-up (warmup_iterations x pop_size x "
@@ -110,7 +118,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                  evolutionary_iterations=args.evolutionary_iterations, gamma=args.gamma,
                  log=args.wandb_mode != "disabled", wandb_mode=args.wandb_mode, wandb_dir=str(out),
                  project_name=args.project, progress_bar=not args.no_progress, preset=args.preset,
-                 workers=args.workers, backend=args.backend, address=args.address)
+                 workers=args.workers, backend=args.backend, address=args.address, **_config_overrides(args))
     ref = np.array(args.ref_point if args.ref_point is not None else [-100.0] * agent.reward_dim)
     agent.check_train_args(args.steps, ref)  # fail before training starts
     agent.train(args.steps, ref_point=ref, checkpoint_dir=args.checkpoint_dir, checkpoint_every=args.checkpoint_every,

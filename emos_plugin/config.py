@@ -97,9 +97,11 @@ class EMOSConfig:
             ``generate_weights(delta_weight / 2)`` (thesis code), "keep" keeps the member's own weight
             (default), "gap" points it at the largest gap of the current front
             (:func:`emos_plugin.weights.gap_weight`).
-        member_normalizers: each member owns its observation and reward normalizer moments, swapped
-            into MOPPO's training env for its updates and used (frozen) to evaluate it (default); False
-            shares one set over the population (PGMORL and the thesis).
+        member_normalizers: False (default) shares one set of observation and reward normalizer
+            moments over the population (PGMORL and the thesis), every member re-evaluated after each
+            update; True: each member owns its moments, swapped into MOPPO's training env for its
+            updates and used (frozen) to evaluate it (needed by parallel members; docs/ablation.md
+            measures False higher at 1M steps).
         fresh_starts: every MOPPO iteration resets its envs from a new seed derived from (seed,
             iteration count) (default); False resets from the run's seed every iteration (MOPPO's own).
         crossover_mode: "any" crosses the two parents whatever their origin (thesis); "related"
@@ -148,7 +150,7 @@ class EMOSConfig:
     fitness_mode: str = "thesis"
     uncertainty_mode: str = "objectives"
     weight_strategy: str = "keep"
-    member_normalizers: bool = True
+    member_normalizers: bool = False
     fresh_starts: bool = True
     crossover_mode: str = "related"
     child_weight: str = "gap"
@@ -201,7 +203,7 @@ class EMOSConfig:
 # Table 6.1 (shared normalizers, MOPPO's fixed reset seed, raw regret from the reference point,
 # random update weights, crossover of any parents, children on their parent's weight), with the
 # thesis code's bugs fixed (offspring are inserted, evaluation uses the training statistics).
-# "independent" is the scientific control: the default's training (own normalizers, fresh starts,
+# "independent" is the scientific control: the default's training (shared normalizers, fresh starts,
 # own weights) of every member in turn, without selection or evolution.
 PRESETS: dict[str, dict[str, Any]] = {
     "default": {},

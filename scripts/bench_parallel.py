@@ -35,7 +35,8 @@ def measure(args: argparse.Namespace, workers: int, num_updates: int) -> dict:
     """One EMOS run; wall-clock of the warm-up (until its last iteration) and of the whole ``train`` call."""
     kw = dict(seed=args.seed, pop_size=args.pop_size, num_envs=args.num_envs, steps_per_iteration=args.steps_per_iteration,
               warmup_iterations=args.warmup_iterations, evolutionary_iterations=args.evolutionary_iterations,
-              num_updates=num_updates, gamma=0.99, log=False, progress_bar=False, workers=workers)
+              num_updates=num_updates, gamma=0.99, log=False, progress_bar=False, workers=workers,
+              member_normalizers=True)  # parallel members need their own statistics; 1 worker trains the same way
     agent = EMOS(args.env, **kw)
     batch = agent.num_envs * agent.steps_per_iteration
     per_gen = agent.evolutionary_iterations * num_updates + agent.config.child_finetune_iterations

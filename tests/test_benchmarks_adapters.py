@@ -25,8 +25,10 @@ def final_candidates(algo: str, adapter, env) -> list:
     """The final candidate policies, rebuilt from the trained agent (not from ``adapter.candidates``)."""
     a = adapter.agent
     if algo == "emos":
+        own = a.config.member_normalizers  # each member's own moments, or the population's shared ones
         return ([_mlp_policy(p.network, p.obs_stats) for p in a.archive.individuals]
-                + [_mlp_policy(m.networks, a.normalizers[i].obs_stats()) for i, m in enumerate(a.agents)])
+                + [_mlp_policy(m.networks, a.normalizers[i].obs_stats() if own else training_obs_stats(a.env))
+                   for i, m in enumerate(a.agents)])
     if algo.startswith("pgmorl"):
         return ([_mlp_policy(p.networks, p.bench_obs_stats) for p in a.archive.individuals]
                 + [_mlp_policy(m.networks, training_obs_stats(a.env)) for m in a.agents])

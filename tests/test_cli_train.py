@@ -40,7 +40,10 @@ def test_train_rejects_small_budget_before_training(tmp_path, capsys):
 @pytest.mark.parametrize("extra, needle", [
     (["--workers", "0"], "--workers/--backend/--address: workers must be an integer >= 1"),
     (["--workers", "2", "--preset", "thesis"], "needs member_normalizers=True"),
-    (["--workers", "2", "--backend", "ray", "--address", "127.0.0.1:1"], "no Ray cluster answers at 127.0.0.1:1"),
+    (["--workers", "2"], "needs member_normalizers=True"),  # the default shares one set of statistics
+    (["--workers", "2", "--member-normalizers", "--no-member-normalizers"], "(--member-normalizers)"),
+    (["--workers", "2", "--member-normalizers", "--backend", "ray", "--address", "127.0.0.1:1"],
+     "no Ray cluster answers at 127.0.0.1:1"),
 ])
 def test_train_rejects_bad_parallel_settings_before_any_folder(tmp_path, capsys, extra, needle):
     with pytest.raises(SystemExit) as err:
@@ -49,3 +52,24 @@ def test_train_rejects_bad_parallel_settings_before_any_folder(tmp_path, capsys,
     assert err.value.code == 2
     assert needle in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("flag, expected", [(["--member-normalizers"], True), (["--no-member-normalizers"], False),
+                                            ([], None)])
+def test_member_normalizers_flag_reaches_the_configuration(tmp_path, monkeypatch, flag, expected):
+    import emos_plugin
+
+    seen = {}
+
+    class Built(Exception):
+        pass
+
+    def fake_emos(*args, **kwargs):
+        seen.update(kwargs)
+        raise Built
+
+    monkeypatch.setattr(emos_plugin, "EMOS", fake_emos)
+    with pytest.raises(Built):
+        main(["train", "--env", "mo-hopper-2d-v4", "--steps", "100000", "--out", str(tmp_path / "r"),
+              "--wandb-mode", "disabled", *TINY, *flag])
+    assert seen.get("member_normalizers") is expected  # None: not given, the preset decides

@@ -115,7 +115,7 @@ def _alive(pid: int) -> bool:
 
 @pytest.mark.slow
 def test_sigkill_of_a_two_worker_run_leaves_no_worker_and_resumes_to_the_uninterrupted_result(tmp_path):
-    kw = {**KW, "workers": 2, "num_updates": 2}
+    kw = {**KW, "workers": 2, "num_updates": 2, "member_normalizers": True}  # parallel members need their own
     whole = EMOS("mo-hopper-2d-v4", **kw)
     batch = whole.num_envs * whole.steps_per_iteration
     total = whole.warmup_steps_needed() + GENERATIONS * 2 * batch

@@ -18,7 +18,8 @@ REF = np.array([-100.0, -100.0])
 
 
 def _tiny(tiny_kwargs, **kw):
-    return EMOS("mo-hopper-2d-v4", seed=3, **{**tiny_kwargs, **kw})
+    """A tiny EMOS with per-member statistics, which parallel members need (unless ``kw`` says otherwise)."""
+    return EMOS("mo-hopper-2d-v4", seed=3, **{**tiny_kwargs, "member_normalizers": True, **kw})
 
 
 def _same_state(a, b):
@@ -54,6 +55,11 @@ def _closed_port() -> int:
 def test_bad_parallel_settings_are_refused_before_anything_is_built(tiny_kwargs, kwargs, needle):
     with pytest.raises(ValueError, match=needle):
         _tiny(tiny_kwargs, **kwargs)
+
+
+def test_the_default_shared_statistics_refuse_parallel_members(tiny_kwargs):
+    with pytest.raises(ValueError, match="needs member_normalizers=True"):
+        EMOS("mo-hopper-2d-v4", seed=3, workers=2, **tiny_kwargs)
 
 
 def test_a_ray_address_that_does_not_answer_is_a_clear_error():
