@@ -7,7 +7,8 @@ taken from, the hypervolume of the final population alone, the final population'
 the share of children dominated by a parent and of children kept, train and evaluation steps,
 steps/s; mean with a 95% Student-t interval and the per-seed values), paired comparisons with the control on the same
 seeds (ratio of mean hypervolumes with Fieller's interval, EUM difference with a t interval; "not
-established" where the interval includes 1 or 0), and curves over steps with the thesis's curves.
+established" where the interval includes 1 or 0; the hypervolume ratio also at equal total env steps, training
+plus the algorithm's own evaluations), and curves over steps with the thesis's curves.
 """
 
 from __future__ import annotations
@@ -47,8 +48,42 @@ def _run_rows(records: list[dict]) -> list[dict]:
                      "kept": s.get("children_accepted_share", 1.0 if s.get("children") else None),
                      "children": s.get("children"), "train_steps": r.get("train_steps", r.get("global_step")),
                      "eval_steps": r.get("eval_steps", s.get("eval_steps")), "sps": r.get("steps_per_second"),
-                     "train_seconds": r.get("train_seconds"), "code": (r.get("code") or {}).get("tag")})
+                     "train_seconds": r.get("train_seconds"), "code": (r.get("code") or {}).get("tag"),
+                     "total_curve": _total_curve(r)})
     return rows
+
+
+def _total_curve(r: dict) -> tuple[list[float], list[float]]:
+    """(training + the algorithm's own evaluation env steps, hypervolume) at each recorded evaluation of the
+    protocol, in step order: the run's hypervolume against every env step it took."""
+    rows = sorted((e for e in r.get("evaluations", []) if e.get("protocol") == PROTOCOL
+                   and e.get("train_steps") is not None and e.get("eval_steps") is not None),
+                  key=lambda e: e["train_steps"])
+    return [float(e["train_steps"] + e["eval_steps"]) for e in rows], [float(e["hypervolume"]) for e in rows]
+
+
+def hv_at_total(curve: tuple[list[float], list[float]], x: float) -> float | None:
+    """Hypervolume at ``x`` total env steps, linearly interpolated between the two recorded evaluations around
+    it; None outside the recorded range."""
+    steps, hv = curve
+    if not steps or x < steps[0] or x > steps[-1]:
+        return None
+    return float(np.interp(x, steps, hv))
+
+
+def at_equal_total(a: dict[int, dict], b: dict[int, dict]) -> tuple[dict[int, float], dict[int, float]]:
+    """Per shared seed, both runs' hypervolume at the smaller of their two final totals (training + evaluation
+    env steps): the run that took fewer env steps is read at its end, the other one earlier on its curve."""
+    va, vb = {}, {}
+    for s in sorted(set(a) & set(b)):
+        ca, cb = a[s].get("total_curve") or ([], []), b[s].get("total_curve") or ([], [])
+        if not ca[0] or not cb[0]:
+            continue
+        x = min(ca[0][-1], cb[0][-1])
+        ha, hb = hv_at_total(ca, x), hv_at_total(cb, x)
+        if ha is not None and hb is not None:
+            va[s], vb[s] = ha, hb
+    return va, vb
 
 
 def _final_candidates(r: dict) -> int | None:
@@ -117,9 +152,12 @@ def env_section(rows: list[dict], env: str, order: list[str]) -> str:
             continue
         out += ["", f"Paired with {ref} on the same seeds: ratio of mean hypervolumes with Fieller's 95% interval, "
                     "mean EUM difference with a 95% t interval; \"not established\" where the interval includes 1 "
-                    "(ratio) or 0 (difference); the same ratio for the final population's hypervolume.", "",
-                f"| configuration | HV / {ref} HV | EUM - {ref} EUM | population HV / {ref} population HV |",
-                "|---|---|---|---|"]
+                    "(ratio) or 0 (difference); the same ratio for the final population's hypervolume, and the "
+                    "hypervolume ratio at equal total env steps (training + the algorithm's own evaluations: both "
+                    "runs read at the smaller of their two totals, linearly interpolated between evaluations).", "",
+                f"| configuration | HV / {ref} HV | EUM - {ref} EUM | population HV / {ref} population HV | "
+                f"HV / {ref} HV at equal total steps |",
+                "|---|---|---|---|---|"]
         for lab in labels:
             controls = lab == CONTROL or lab.startswith(CONTROL + "[")
             if lab == ref or (ref != CONTROL and controls) or (ref == DEFAULT and lab == THESIS):
@@ -129,7 +167,8 @@ def env_section(rows: list[dict], env: str, order: list[str]) -> str:
     if pairs:
         out += ["", "Paired with the control trained the same way (same normalizers and start states, no selection, "
                     "no evolution), on the same seeds:", "",
-                "| configuration / control | HV ratio | EUM difference | population HV ratio |", "|---|---|---|---|"]
+                "| configuration / control | HV ratio | EUM difference | population HV ratio | "
+                "HV ratio at equal total steps |", "|---|---|---|---|---|"]
         for emos_label, control_label in pairs:
             base = {r["seed"]: r for r in g if r["label"] == control_label}
             out.append(_paired_row(emos_label, g, base, f"{emos_label} / {control_label}"))
@@ -142,7 +181,8 @@ def _paired_row(label: str, rows: list[dict], base: dict[int, dict], name: str |
     eum = paired({s: r["eum"] for s, r in rs.items()}, {s: r["eum"] for s, r in base.items()}, "eum")
     pop = paired(*({s: r["pop_hv"] for s, r in d.items() if r.get("pop_hv") is not None} for d in (rs, base)),
                  "hypervolume")
-    return f"| {name or label} | {hv} | {eum} | {pop} |"
+    total = paired(*at_equal_total(rs, base), "hypervolume")
+    return f"| {name or label} | {hv} | {eum} | {pop} | {total} |"
 
 
 def build_ablation(dirs: str | Path | list, out: str | Path, figures: str | Path | None = None,

@@ -79,3 +79,25 @@ def test_population_hypervolume_and_candidates_per_run():
     md = env_section(rows, "e", ["EMOS", "MOPPO-indep"])
     assert f"| EMOS | {paired({0: 1.0, 1: 1.0}, {0: 1.0, 1: 1.0}, 'hypervolume')} |" in md
     assert paired({0: 100.0, 1: 200.0}, {0: 50.0, 1: 50.0}, "hypervolume") in md  # population HV ratio 3.00
+
+
+def test_equal_total_steps_reads_both_runs_at_the_smaller_total():
+    from benchmarks.ablation import _run_rows, env_section, hv_at_total
+
+    rec = _record("EMOS", {})
+    rec["evaluations"] = [  # out of order, and one row of another protocol that must be ignored
+        {"protocol": "frozen-obs", "train_steps": 200, "eval_steps": 100, "hypervolume": 30.0},
+        {"protocol": "frozen-obs", "train_steps": 90, "eval_steps": 10, "hypervolume": 10.0},
+        {"protocol": "raw-obs", "train_steps": 150, "eval_steps": 0, "hypervolume": 99.0}]
+    (row,) = _run_rows([rec])
+    assert row["total_curve"] == ([100.0, 300.0], [10.0, 30.0])
+    # by hand: 200 total steps lie halfway between 100 (HV 10) and 300 (HV 30)
+    assert hv_at_total(row["total_curve"], 200.0) == pytest.approx(20.0)
+    assert hv_at_total(row["total_curve"], 99.0) is None and hv_at_total(row["total_curve"], 301.0) is None
+    # EMOS took 300 steps per seed (HV 10 at 100, 30 at 300), the control 200 (HV 5 at 50, then 40 or 44):
+    # both are read at 200, EMOS at 20 on its curve, the control at its end
+    rows = [dict(_run("EMOS", s, 30.0), total_curve=([100.0, 300.0], [10.0, 30.0])) for s in (0, 1)]
+    rows += [dict(_run("MOPPO-indep", s, hv), total_curve=([50.0, 200.0], [5.0, hv])) for s, hv in ((0, 40.0), (1, 44.0))]
+    md = env_section(rows, "e", ["EMOS", "MOPPO-indep"])
+    expected = paired({0: 20.0, 1: 20.0}, {0: 40.0, 1: 44.0}, "hypervolume")
+    assert expected.startswith("0.48") and f" | {expected} |" in md
