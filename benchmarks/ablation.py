@@ -29,7 +29,8 @@ THESIS = "EMOS[thesis]"
 DEFAULT = "EMOS"  # the default configuration; its variants (EMOS[NAME]) are also paired with it
 # EMOS configurations paired also with the control trained as they train (same normalizers and start states)
 SAME_TRAINING = {THESIS: "MOPPO-indep[thesis-training]", "EMOS[shared-norm]": "MOPPO-indep[shared-training]",
-                 "EMOS[member-norm]": "MOPPO-indep[member-training]"}
+                 "EMOS[member-norm]": "MOPPO-indep[member-training]",
+                 "EMOS[eval-budget]": "MOPPO-indep[eval-budget-training]"}
 PROTOCOL = "frozen-obs"
 
 

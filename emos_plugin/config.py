@@ -114,8 +114,10 @@ class EMOSConfig:
             "hypervolume" keeps it only if the population's front hypervolume (reference point of
             ``train``), measured on the child's evaluation after its fine-tune, is not lower than with
             the member it replaced, and otherwise restores that member (parameters, optimizer,
-            weight, normalizer moments, evaluation). A rejected child stays in the archive if it is
-            non-dominated there; its fine-tune steps stay counted in the budget.
+            weight, normalizer moments, evaluation; with shared normalizers the restored member is
+            re-evaluated, as the fine-tune moved the statistics, and is judged on its last evaluation).
+            A rejected child stays in the archive if it is non-dominated there; its fine-tune steps stay
+            counted in the budget.
         replacement: which members a child may replace: "weakest" the least fit non-elite members
             (Algorithm 3; default); "dominated" only those among them whose point is dominated by (or
             repeats) another member's, so no point of the population's front is given up; a generation
@@ -125,6 +127,10 @@ class EMOSConfig:
         evolution: run the evolutionary step (default); False trains and evaluates only (the
             independent-MOPPO control, ``PRESETS["independent"]``).
         num_eval_episodes: evaluation episodes per policy and evaluation (>= 1).
+        budget_counts_evaluations: False (default, as PGMORL and the thesis) charges only training
+            env steps to ``total_timesteps``; True charges the evaluation env steps too: the schedules
+            (exploration and novelty weights) and the stop use training + evaluation steps, so a run
+            ends with fewer training steps (its last evaluation may pass the total).
         deterministic_eval: evaluate with the mean action (True) or a sampled action (False).
     """
 
@@ -159,6 +165,7 @@ class EMOSConfig:
     replacement: str = "weakest"
     evolution: bool = True
     num_eval_episodes: int = 5
+    budget_counts_evaluations: bool = False
     deterministic_eval: bool = True
 
     def __post_init__(self) -> None:
@@ -188,7 +195,7 @@ class EMOSConfig:
         _check_choice("replacement", self.replacement, REPLACEMENTS)
         _check_int("child_finetune_iterations", self.child_finetune_iterations, 0)
         for name in ("adaptive_mutation", "adaptive_novelty", "protect_updated", "member_normalizers",
-                     "fresh_starts", "evolution", "deterministic_eval"):
+                     "fresh_starts", "evolution", "deterministic_eval", "budget_counts_evaluations"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be True or False; got {getattr(self, name)!r}")
         if self.uncertainty_mode == "episodes" and self.num_eval_episodes < 2:

@@ -289,6 +289,12 @@ class EMOS(PGMORL):
         ``member_normalizers``; with it, those of the member trained last)."""
         return NormalizerState.capture(self.env).obs_stats()
 
+    @property
+    def budget_used(self) -> int:
+        """Env steps charged to ``total_timesteps``: training steps, plus the evaluation steps when
+        ``budget_counts_evaluations``."""
+        return int(self.global_step) + (int(self.eval_steps) if self.config.budget_counts_evaluations else 0)
+
     def _next_eval_seed(self) -> int:
         self.evaluations_done += 1
         if self.seed is None:
@@ -351,10 +357,10 @@ class EMOS(PGMORL):
             unc = sel.episode_uncertainty(self.episode_returns if ranges is None else sel.rescale(self.episode_returns, ranges))
         else:
             unc = sel.uncertainty(e)
-        scores = sel.selection_scores(e, r, self.global_step, T, cfg.exploration_scale, unc)
+        scores = sel.selection_scores(e, r, self.budget_used, T, cfg.exploration_scale, unc)
         return {"scores": scores, "selected": sel.select_policies(scores, cfg.update_strategy, cfg.num_updates),
                 "regret": sel.regret(e, r), "uncertainty": unc,
-                "alpha": sel.exploration_weight(self.global_step, T, cfg.exploration_scale)}
+                "alpha": sel.exploration_weight(self.budget_used, T, cfg.exploration_scale)}
 
     def gap_target(self) -> Optional[tuple]:
         """(weight, gap end points) of the front's largest gap on the selection scale; None without a gap.
@@ -397,7 +403,7 @@ class EMOS(PGMORL):
             if cfg.novelty_neighbours == "both":
                 pool += list(self.evaluations)
             nov = ev.novelty(e, cfg.novelty_k, scale(np.array(pool)))
-        omega = ev.novelty_weight(self.global_step, total_timesteps, cfg.novelty_scale) if cfg.adaptive_novelty \
+        omega = ev.novelty_weight(self.budget_used, total_timesteps, cfg.novelty_scale) if cfg.adaptive_novelty \
             else cfg.novelty_weight
         self.novelty_values, self.omega = nov, omega
         self.fitness_values = ev.fitness(e, nov, omega)
@@ -618,7 +624,8 @@ class EMOS(PGMORL):
         """Warm-up, then generations until ``total_timesteps`` environment steps (Algorithm 1).
 
         Args:
-            total_timesteps: environment steps over the whole population (>= :meth:`warmup_steps_needed`).
+            total_timesteps: environment steps over the whole population (>= :meth:`warmup_steps_needed`);
+                training steps only, or training + evaluation steps with ``budget_counts_evaluations``.
             eval_env: only its id is used (must match ``env_id``); policies are evaluated on fresh
                 ``mo_gym.make`` copies with raw rewards and frozen training observation statistics.
             ref_point: hypervolume reference point, length = reward dimension (also the regret reference r).
@@ -672,7 +679,7 @@ class EMOS(PGMORL):
                 self.compute_fitness(total_timesteps)
                 self._log_metrics(ref, known_pareto_front, {"phase": 1})
                 logger.info("warm-up done at step %d; front %s", self.global_step, np.round(self.archive.evaluations, 1))
-            while not stop and self.global_step + batch * self.config.num_updates <= total_timesteps:
+            while not stop and self.budget_used + batch * self.config.num_updates <= total_timesteps:
                 self.run_generation(ref, known_pareto_front)
                 checkpointer.step(self, self.generation)
                 stop = bool(callback is not None and callback(self))
@@ -695,8 +702,9 @@ class EMOS(PGMORL):
         the generation started from.
 
         Without ``evolution`` (the independent control) the generation ends after the evaluation.
-        Budget: at most ``total_timesteps``; the iterations of a generation and the children's
-        fine-tuning are cut to what is left.
+        Budget: at most ``total_timesteps`` (:attr:`budget_used`: training steps, with
+        ``budget_counts_evaluations`` also evaluation steps); the iterations of a generation and the
+        children's fine-tuning are cut to what is left.
         """
         cfg, T = self.config, self.total_timesteps
         batch = self.steps_per_iteration * self.num_envs
@@ -712,9 +720,9 @@ class EMOS(PGMORL):
             if target is not None:
                 for i in selected:
                     self._set_weight(self.agents[i], target[0])
-        base = int(min(cfg.base_iterations, (T - self.global_step) // (batch * self.pop_size)))
+        base = int(min(cfg.base_iterations, (T - self.budget_used) // (batch * self.pop_size)))
         self._train_round(list(range(self.pop_size)), base)
-        remaining = (T - self.global_step) // (batch * len(selected))
+        remaining = (T - self.budget_used) // (batch * len(selected))
         iterations = int(min(self.evolutionary_iterations, remaining))
         self._train_round(selected.tolist(), iterations)
         self.evaluate_members(None if not cfg.member_normalizers or base > 0 else selected.tolist())
@@ -754,11 +762,11 @@ class EMOS(PGMORL):
         if not children:  # replacement="dominated" and every member on the population's front: no child
             return {"replaced": -1, "parents": step.parents.tolist(),
                     "children_dominated_share": self.children_dominated_share()}
-        finetune = int(min(cfg.child_finetune_iterations, (self.total_timesteps - self.global_step) // batch // len(children)))
+        finetune = int(min(cfg.child_finetune_iterations, (self.total_timesteps - self.budget_used) // batch // len(children)))
         self._train_round(children, finetune)
         # shared normalizers: the fine-tune moved every member's statistics, so every member is re-evaluated
         self.evaluate_members(children if cfg.member_normalizers or finetune == 0 else None)
-        dominated, accepted = [], []
+        dominated, accepted, restored = [], [], []
         for k, slot in enumerate(children):
             pair = step.parent_pairs[k]
             child_eval = self.evaluations[slot].copy()
@@ -770,6 +778,7 @@ class EMOS(PGMORL):
                 keep = ev.keeps_hypervolume(before, self.evaluations, self.ref_point)
                 if not keep:
                     self._restore_member(slot, saved[slot])
+                    restored.append(slot)
             dominated.append(dom)
             accepted.append(keep)
             self.children.append({"generation": self.generation, "slot": int(slot), "parents": pair,
@@ -777,6 +786,9 @@ class EMOS(PGMORL):
                                   "evaluation": child_eval.tolist(), "dominated": bool(dom),
                                   "crossover": bool(step.crossover[k]), "finetune_iterations": finetune,
                                   "weight": step.weights[k], "accepted": bool(keep)})
+        if restored and not cfg.member_normalizers and finetune > 0:
+            # the fine-tune moved the shared statistics the restored members' evaluations were taken under
+            self.evaluate_members(restored)
         return {"mutation_rate": step.mutation_rates[0], "crossover": int(step.crossover[0]),
                 "replaced": int(step.replaced[0]), "parents": step.parents.tolist(),
                 "child_dominated": int(dominated[0]), "child_accepted": int(accepted[0]),

@@ -30,6 +30,7 @@ from emos_plugin import EMOS, EMOSConfig
     ({"base_iterations": -1}, r"base_iterations must be an integer >= 0"),
     ({"base_iterations": 0.5}, r"base_iterations must be an integer >= 0"),
     ({"num_eval_episodes": 0}, r"num_eval_episodes must be an integer >= 1"),
+    ({"budget_counts_evaluations": "yes"}, r"budget_counts_evaluations must be True or False"),
     ({"mutation": 0.1}, r"unknown EMOS parameter\(s\) \['mutation'\]"),
     ({"steps_per_iteration": 0}, r"steps_per_iteration must be an integer >= 1"),
     ({"num_envs": 1, "steps_per_iteration": 16, "num_minibatches": 32},

@@ -275,6 +275,32 @@ def test_step_counter_equals_real_env_steps(base_iterations):
     assert agent.generation >= 1 and agent.history[-1]["global_step"] == real
 
 
+def test_a_budget_that_counts_evaluations_charges_them_to_the_total():
+    batch = SMALL["num_envs"] * SMALL["steps_per_iteration"]
+    plain, charged = _agent(seed=12), _agent(seed=12, budget_counts_evaluations=True)
+    total = plain.warmup_steps_needed() + 20 * batch + 37
+    for agent in (plain, charged):
+        agent.train(total, ref_point=REF)
+    assert plain.budget_used == plain.global_step and charged.budget_used == charged.global_step + charged.eval_steps
+    # the same warm-up, then the evaluations take their share: fewer generations and training steps
+    assert 1 <= charged.generation < plain.generation and charged.global_step < plain.global_step
+    # it stops only when another generation's update would pass training + evaluation steps
+    assert charged.budget_used + batch > total
+    assert charged.history[-2]["global_step"] + charged.history[-2]["eval_steps"] + batch <= total
+
+
+def test_the_schedules_of_a_budget_that_counts_evaluations_use_its_steps():
+    agent = _warmed(seed=13, budget_counts_evaluations=True)
+    agent.total_timesteps = 10_000
+    g, e = agent.global_step, agent.eval_steps
+    assert e > 0
+    # thesis 4.2: alpha = 0.8 exp(-step / total); 4.3: omega = 0.8 exp(-step / total), step = training + evaluation
+    assert agent.selection(REF)["alpha"] == pytest.approx(0.8 * np.exp(-(g + e) / 10_000))
+    agent.compute_fitness(10_000)
+    assert agent.omega == pytest.approx(0.8 * np.exp(-(g + e) / 10_000))
+    assert agent.omega < 0.8 * np.exp(-g / 10_000)
+
+
 def test_evaluation_steps_are_counted(monkeypatch):
     import types
 
@@ -529,6 +555,20 @@ def test_hv_acceptance_restores_the_member_a_worse_child_replaced():
     assert agent.normalizers[3].envs[0]["obs_count"] == state["normalizer"].envs[0]["obs_count"]
     assert agent.roots[3] == state["root"]
     assert agent.global_step - step0 > 0  # the rejected child's fine-tune stays counted in the budget
+
+
+def test_hv_acceptance_with_shared_statistics_re_evaluates_the_restored_member():
+    agent = _warmed(seed=20, child_acceptance="hypervolume")  # shared normalizers (the default)
+    state, _, extra = _phase_with_hand_fitness(agent, np.array([1e4, 1e4]))
+    assert agent.children[-1]["accepted"] is False and extra["replaced"] == 3
+    restored = torch.nn.utils.parameters_to_vector(agent.agents[3].networks.parameters())
+    assert torch.equal(restored, state["params"])
+    # the child's fine-tune moved the shared statistics: the stored evaluation is a fresh one under them,
+    # equal to a re-run, not the hand-set one from before the fine-tune
+    again = evaluate_networks([agent.agents[3].networks], agent.env_id, agent.member_obs_stats(3),
+                              agent.config.num_eval_episodes, agent.gamma, int(agent.eval_seeds[3]))[0]
+    assert not np.array_equal(agent.evaluations[3], [1e4, 1e4])
+    assert np.array_equal(agent.episode_returns[3], again) and np.allclose(agent.evaluations[3], again.mean(axis=0))
 
 
 def test_hv_acceptance_keeps_a_child_that_does_not_lower_the_front():
