@@ -90,8 +90,35 @@ def _load(dirs: Path | str | list):
                                key[3], d)
             chosen[key] = r
     records = list(chosen.values())
+    check_same_configuration(records)
     ev = pd.DataFrame([e for r in records for e in r["evaluations"]])
     return records, ev, pd.DataFrame([_run_row(r) for r in records])
+
+
+def check_same_configuration(records: list[dict]) -> None:
+    """Refuse records that one label would merge although they ran different resolved configurations.
+
+    Compares ``algo_summary["config"]`` (EMOS's resolved :class:`~emos_plugin.EMOSConfig`, in records since
+    it was recorded) of the records of each (label, env, budget), on the keys both have: e.g. the same
+    label before and after a default changed. Raises ``ValueError`` naming the label, the key and the values.
+    """
+    seen: dict[tuple, tuple[dict, str]] = {}
+    for r in records:
+        config = (r.get("algo_summary") or {}).get("config")
+        if not config:
+            continue
+        t = r["task"]
+        key, rid = (t["label"], t["env"]["env_id"], t["budget_tag"]), r.get("run_id", t.get("run_id", "?"))
+        if key not in seen:
+            seen[key] = (config, rid)
+            continue
+        first, first_id = seen[key]
+        diff = sorted(k for k in set(first) & set(config) if first[k] != config[k])
+        if diff:
+            k = diff[0]
+            raise ValueError(f"records labelled {key[0]} on {key[1]} ({key[2]}) ran different configurations: {k} = "
+                             f"{first[k]!r} in {first_id}, {config[k]!r} in {rid} (differing: "
+                             f"{', '.join(diff)}); report them from separate folders, or run one as a named variant")
 
 
 def _budget_key(budget: str) -> tuple:

@@ -116,6 +116,25 @@ def test_report_of_several_folders_takes_a_repeated_run_from_the_last(tmp_path):
     assert "CAPQL" in md  # a run only in the first folder is kept
 
 
+def test_one_label_with_two_configurations_is_refused(tmp_path):
+    from benchmarks.report import _load
+
+    a, b = ResultsStore(tmp_path / "a"), ResultsStore(tmp_path / "b")
+    first = _record("emos", "EMOS", 0, "frozen-obs", {1000: [[10, 0]]}, 100.0)
+    first["algo_summary"] = {"config": {"member_normalizers": True, "pop_size": 4}}
+    second = _record("emos", "EMOS", 1, "frozen-obs", {1000: [[20, 0]]}, 100.0)
+    second["algo_summary"] = {"config": {"member_normalizers": False, "pop_size": 4, "newer_key": 1}}
+    a.save(first)
+    b.save(second)
+    with pytest.raises(ValueError, match=r"records labelled EMOS on mo-hopper-2d-v4 \(min1\) ran different "
+                                         r"configurations: member_normalizers = True in .*s0.*, False in .*s1"):
+        _load([tmp_path / "a", tmp_path / "b"])
+    second["algo_summary"]["config"]["member_normalizers"] = True  # a key only one has is not a difference
+    b.save(second)
+    records, _, _ = _load([tmp_path / "a", tmp_path / "b"])
+    assert len(records) == 2
+
+
 def test_curve_colours_stay_distinct_beyond_the_default_cycle():
     few = _colors(["EMOS", "MOPPO-indep", "PGMORL"])
     many = _colors([f"EMOS[v{i}]" for i in range(15)])

@@ -69,6 +69,10 @@ def test_emos_variant_and_failure_is_recorded():
     rec = run_one(task("emos@intermediate"))
     assert rec["status"] == "finished" and rec["task"]["label"] == "EMOS[intermediate]"
     assert rec["task"]["algo"]["params"]["adaptive_mutation"] is False
+    # the record carries the resolved configuration (what the report compares under one label)
+    from emos_plugin.config import EMOSConfig
+
+    assert rec["algo_summary"]["config"] == EMOSConfig(adaptive_mutation=False, adaptive_novelty=False).to_dict()
     bad = run_one(task("emos", overrides={"emos": {"num_parents": 1}}))
     assert bad["status"] == "failed" and "num_parents" in bad["error"] and "Traceback" in bad["traceback"]
     small = run_one(task("emos", steps=100))

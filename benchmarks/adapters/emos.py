@@ -70,14 +70,16 @@ class EMOSAdapter(Adapter):
         return [self.agent.member_obs_stats(i) for i in range(len(self.agent.agents))]
 
     def summary(self) -> dict:
-        """EMOS's own counts: evaluation steps, generations, children dominated by a parent or kept, final population."""
+        """EMOS's own counts (evaluation steps, generations, children dominated by a parent or kept, final
+        population) and its resolved configuration (the report refuses to merge different ones under one label)."""
         a = self.agent
         ev = np.asarray(a.evaluations, dtype=np.float64)
         return {"eval_steps": int(a.eval_steps), "generations": int(a.generation), "preset": a.preset,
                 "children": len(a.children), "children_dominated_share": a.children_dominated_share(),
                 "children_accepted_share": a.children_accepted_share(),
                 "population": ev.tolist(), "population_range": np.ptp(ev, axis=0).tolist(),
-                "archive_size": len(a.archive.evaluations), "timings": dict(a.timings)}
+                "archive_size": len(a.archive.evaluations), "timings": dict(a.timings),
+                "config": a.config.to_dict()}
 
 
 @register("moppo-indep", "MOPPO-indep")
