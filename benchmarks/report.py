@@ -179,7 +179,7 @@ def plot_curves(ev, env: str, budget: str, path: Path, thesis_dir: Path | None, 
 
     g = ev[(ev["env"] == env) & (ev["budget"] == budget)]
     keys = sorted({(lab, proto) for lab, proto in zip(g["label"], g["protocol"])})
-    longer = _longer_step_runs(ev, env, budget)
+    longer = _other_step_runs(ev, env, budget)
     colors = _colors(sorted(set(g["label"]) | set(longer["label"]) | set(THESIS_ALGOS)))
     fig, axes = plt.subplots(2, 3, figsize=(15, 8))
     for col, metric in enumerate(CURVE_METRICS):
@@ -203,7 +203,7 @@ def plot_curves(ev, env: str, budget: str, path: Path, thesis_dir: Path | None, 
                     ax.fill_between(x, mean - half, mean + half, color=colors[lab], alpha=0.15)
                 shown.extend(mean)
                 xmax = max(xmax, max(c[0].max() for c in curves))
-            if row == 0 and len(longer):  # runs of larger step budgets, over this budget's steps
+            if row == 0 and len(longer):  # runs of other step budgets, over this budget's steps
                 for (lab, b), runs in longer.groupby(["label", "budget"]):
                     curves = [(r["global_step"].to_numpy(float), r[metric].to_numpy(float))
                               for _, r in runs[runs["global_step"] <= max(xmax, 1.0) * 1.05].sort_values(
@@ -232,7 +232,7 @@ def plot_curves(ev, env: str, budget: str, path: Path, thesis_dir: Path | None, 
             if row == 0 and col == 0:
                 ax.legend(fontsize=7)
     fig.suptitle(f"{env}, budget {budget}: mean and 95% CI over seeds; thesis curves dashed (labelled 'thesis'); "
-                 "runs of larger step budgets dash-dotted")
+                 "runs of other step budgets dash-dotted")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=80)
@@ -240,13 +240,14 @@ def plot_curves(ev, env: str, budget: str, path: Path, thesis_dir: Path | None, 
     return path
 
 
-def _longer_step_runs(ev, env: str, budget: str):
-    """Evaluation rows of ``env`` at step budgets larger than ``budget`` (a step budget), raw-obs excluded."""
+def _other_step_runs(ev, env: str, budget: str):
+    """Evaluation rows of ``env`` at step budgets other than ``budget`` (a step budget), raw-obs excluded: drawn
+    over this budget's steps (a larger budget's runs up to this budget, a smaller one's whole curves)."""
     unit, size = _budget_key(budget)
     if not unit:
         return ev.iloc[0:0]
-    bigger = [b for b in ev[ev["env"] == env]["budget"].unique() if _budget_key(b)[0] and _budget_key(b)[1] > size]
-    return ev[(ev["env"] == env) & ev["budget"].isin(bigger) & (ev["protocol"] != "raw-obs")]
+    other = [b for b in ev[ev["env"] == env]["budget"].unique() if _budget_key(b)[0] and _budget_key(b)[1] != size]
+    return ev[(ev["env"] == env) & ev["budget"].isin(other) & (ev["protocol"] != "raw-obs")]
 
 
 def plot_best_fronts(ev, env: str, budget: str, path: Path) -> Path:

@@ -76,8 +76,8 @@ def test_report_needs_finished_runs(tmp_path):
         build_report(tmp_path / "res")
 
 
-def test_report_draws_longer_step_budgets_over_a_shorter_one(tmp_path):
-    from benchmarks.report import _longer_step_runs, _load, build_report
+def test_report_draws_other_step_budgets_over_each_budget(tmp_path):
+    from benchmarks.report import _load, _other_step_runs, build_report
 
     store = ResultsStore(tmp_path / "res")
     for seed in (0, 1):
@@ -90,9 +90,10 @@ def test_report_draws_longer_step_budgets_over_a_shorter_one(tmp_path):
                 e["budget"], e["run_id"] = budget, r["run_id"]
             store.save(r)
     _, ev, _ = _load(tmp_path / "res")
-    over = _longer_step_runs(ev, ENV, "steps200")
+    over = _other_step_runs(ev, ENV, "steps200")
     assert set(over["label"]) == {"EMOS"} and set(over["budget"]) == {"steps1000"}
-    assert _longer_step_runs(ev, ENV, "steps1000").empty
+    under = _other_step_runs(ev, ENV, "steps1000")  # the 200-step runs drawn whole in the 1000-step figure
+    assert set(under["label"]) == {"CAPQL"} and set(under["budget"]) == {"steps200"} and len(under) == 4
     md = (build_report(tmp_path / "res", tmp_path / "rep", thesis_dir=tmp_path / "none") / "report.md").read_text()
     assert "union of the final fronts of all 2 runs at budget steps1000" in md  # the largest budget
 
