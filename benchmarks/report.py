@@ -179,8 +179,8 @@ def plot_curves(ev, env: str, budget: str, path: Path, thesis_dir: Path | None, 
 
     g = ev[(ev["env"] == env) & (ev["budget"] == budget)]
     keys = sorted({(lab, proto) for lab, proto in zip(g["label"], g["protocol"])})
-    longer = _other_step_runs(ev, env, budget)
-    colors = _colors(sorted(set(g["label"]) | set(longer["label"]) | set(THESIS_ALGOS)))
+    other = _other_step_runs(ev, env, budget)
+    colors = _colors(sorted(set(g["label"]) | set(other["label"]) | set(THESIS_ALGOS)))
     fig, axes = plt.subplots(2, 3, figsize=(15, 8))
     for col, metric in enumerate(CURVE_METRICS):
         for row, (xcol, xlabel, scale) in enumerate((("global_step", "environment steps", 1.0),
@@ -203,8 +203,8 @@ def plot_curves(ev, env: str, budget: str, path: Path, thesis_dir: Path | None, 
                     ax.fill_between(x, mean - half, mean + half, color=colors[lab], alpha=0.15)
                 shown.extend(mean)
                 xmax = max(xmax, max(c[0].max() for c in curves))
-            if row == 0 and len(longer):  # runs of other step budgets, over this budget's steps
-                for (lab, b), runs in longer.groupby(["label", "budget"]):
+            if row == 0 and len(other):  # runs of other step budgets, over this budget's steps
+                for (lab, b), runs in other.groupby(["label", "budget"]):
                     curves = [(r["global_step"].to_numpy(float), r[metric].to_numpy(float))
                               for _, r in runs[runs["global_step"] <= max(xmax, 1.0) * 1.05].sort_values(
                                   "global_step").groupby("run_id") if len(r) > 1]
