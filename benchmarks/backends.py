@@ -3,18 +3,16 @@
 Local backend: every run is its own spawned process (at most ``workers`` at a time), so a worker that
 crashes, even by a signal, fails only its own run; a run past its timeout is killed and recorded as
 "timeout". Every worker dies with the runner (``PR_SET_PDEATHSIG`` on Linux, and a watchdog thread
-polling the parent pid everywhere). Ctrl-C or SIGTERM stops the grid: the in-flight runs are killed and
+polling the parent pid everywhere), armed before the worker imports anything heavy (:mod:`benchmarks.spawned`). Ctrl-C or SIGTERM stops the grid: the in-flight runs are killed and
 recorded as "interrupted" (re-running the grid runs them again; finished runs are kept).
 """
 
 from __future__ import annotations
 
-import ctypes
 import logging
 import multiprocessing as mp
 import os
 import signal
-import threading
 import time
 from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
@@ -22,13 +20,13 @@ from typing import Callable, Sequence
 
 from tqdm.auto import tqdm
 
+from benchmarks import spawned
 from benchmarks.runner import RunTask, run_one
 from benchmarks.store import ResultsStore
 from emos_plugin.workers import init_ray
 
 logger = logging.getLogger(__name__)
 THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
-PR_SET_PDEATHSIG = 1
 POLL_SECONDS = 0.5
 
 
@@ -48,25 +46,9 @@ def _stopped(task: RunTask, status: str, error: str, started: float | None = Non
             "total_seconds": None if started is None else now - started}
 
 
-def die_with_parent(parent_pid: int) -> None:
-    """Make this process exit when ``parent_pid`` dies: PR_SET_PDEATHSIG (Linux) and a watchdog thread."""
-    try:
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
-    except (OSError, AttributeError):  # pragma: no cover - not Linux
-        pass
-
-    def watch() -> None:
-        while os.getppid() == parent_pid:
-            time.sleep(1.0)
-        os.kill(os.getpid(), signal.SIGKILL)
-    if os.getppid() != parent_pid:  # the parent died before the death signal was armed
-        os.kill(os.getpid(), signal.SIGKILL)
-    threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
-
-
-def _worker(task: RunTask, conn: Connection, parent_pid: int, level: int, target: Callable[[RunTask], dict]) -> None:
-    """Body of a run's process: die with the runner, leave Ctrl-C to it, run, send the record back."""
-    die_with_parent(parent_pid)
+def _worker(conn: Connection, task: RunTask, level: int, target: Callable[[RunTask], dict]) -> None:
+    """Body of a run's process (under :func:`benchmarks.spawned.entry`): leave Ctrl-C to the runner, run, send
+    the record back."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the runner stops the grid and records this run
     import torch
 
@@ -164,8 +146,8 @@ def run_local(tasks: Sequence[RunTask], store: ResultsStore, workers: int | None
             while pending and len(running) < workers:
                 task = pending.pop(0)
                 recv, send = ctx.Pipe(duplex=False)
-                proc = ctx.Process(target=_worker, args=(task, send, os.getpid(), level, target),
-                                   name=f"bench-{task.run_id}")
+                proc = spawned.process(ctx, _worker, (task, level, target), passed=(send,),
+                                       name=f"bench-{task.run_id}")
                 proc.start()
                 send.close()
                 running.append(_Slot(task, proc, recv, time.time()))

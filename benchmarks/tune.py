@@ -19,6 +19,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
+from benchmarks import spawned
 from benchmarks.config import CONFIG_DIR, AlgoSpec, EnvProtocol, resolve_algo, validate_spec
 from benchmarks.runner import RunTask, run_one
 from benchmarks.space import Param, grid_space, space_fingerprint
@@ -234,10 +235,8 @@ def optimize(url: str, name: str, objective: Objective, trials: int, sampler: st
         study.optimize(objective, callbacks=[stop_when_done], catch=(Exception,), gc_after_trial=True)
 
 
-def _worker(index: int, parent: int, level: int, args: tuple) -> None:
-    from benchmarks.backends import die_with_parent
-
-    die_with_parent(parent)
+def _worker(level: int, args: tuple) -> None:
+    """Body of a study's worker process (under :func:`benchmarks.spawned.entry`, which dies with the parent)."""
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s[%(process)d]: %(message)s")
     optimize(*args)
 
@@ -268,8 +267,8 @@ def run_study(url: str, name: str, objective: Objective, settings: dict, trials:
         optimize(*args[0])
     else:
         ctx = mp.get_context("spawn")
-        procs = [ctx.Process(target=_worker, args=(i, os.getpid(), logging.getLogger().getEffectiveLevel(), a),
-                             name=f"tune-worker-{i}") for i, a in enumerate(args)]
+        level = logging.getLogger().getEffectiveLevel()
+        procs = [spawned.process(ctx, _worker, (level, a), name=f"tune-worker-{i}") for i, a in enumerate(args)]
         for p in procs:
             p.start()
         for p in procs:

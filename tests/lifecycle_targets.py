@@ -19,3 +19,16 @@ def hang_on_seed_1(task):
     while task.seed == 1:
         time.sleep(1)
     return run_one(task)
+
+
+def _slow_to_load():
+    """Runs while the worker unpickles its target: 30 s, like importing torch and MuJoCo on a starved machine."""
+    time.sleep(30)
+    return run_one
+
+
+class SlowToUnpickle:
+    """A target whose unpickling takes 30 s."""
+
+    def __reduce__(self):
+        return (_slow_to_load, ())

@@ -134,6 +134,44 @@ def test_kill_9_of_the_runner_leaves_no_orphan_and_the_rerun_resumes(tmp_path):
     assert recs[1]["command"].endswith("--seeds 0 1 --steps 150")
 
 
+SLOW_START = """
+import sys
+from benchmarks.backends import run_local
+from benchmarks.store import ResultsStore
+import lifecycle_targets
+from benchmark_helpers import task
+run_local([task("capql", steps=200, every=100)], ResultsStore(sys.argv[1]), workers=1, progress=False,
+          target=lifecycle_targets.SlowToUnpickle())
+"""
+
+
+def test_a_worker_still_loading_its_run_dies_with_the_runner(tmp_path):
+    # the worker spends 30 s unpickling its target (as a starved worker spends importing torch and MuJoCo);
+    # its death signal is armed before that, so a kill -9 of the runner ends it at once
+    env = dict(os.environ, WANDB_MODE="disabled", PYTHONPATH=os.pathsep.join([str(ROOT / "tests"), str(ROOT)]))
+    runner = subprocess.Popen([sys.executable, "-c", SLOW_START, str(tmp_path)], cwd=ROOT, env=env,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        workers = _workers_of(runner)
+        time.sleep(2.0)
+        assert all(w.is_running() for w in workers)  # still loading
+        runner.kill()
+        runner.wait()
+        assert _gone(workers, timeout=5), "a worker still loading its run outlived the runner"
+    finally:
+        _cleanup(runner)
+    assert not ResultsStore(tmp_path).records()
+
+
+def test_the_spawn_entry_point_imports_only_the_standard_library():
+    code = "import sys, benchmarks.spawned; print(' '.join(sorted(sys.modules)))"
+    loaded = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                            check=True).stdout.split()
+    heavy = [m for m in loaded if m.split(".")[0] in {"torch", "numpy", "mujoco", "gymnasium", "emos_plugin"}
+             or (m.startswith("benchmarks.") and m != "benchmarks.spawned")]
+    assert "benchmarks.spawned" in loaded and not heavy
+
+
 def test_sigterm_records_in_flight_runs_as_interrupted_and_resume_reruns_them(tmp_path):
     out = tmp_path / "grid"
     proc = _runner(out, "--seeds", "0", "--steps", "100000")
