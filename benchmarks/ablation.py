@@ -19,7 +19,8 @@ import numpy as np
 
 from benchmarks.config import load_toml
 from benchmarks.protocol import front_metrics
-from benchmarks.report import THESIS_DIR, _load, plot_curves
+from benchmarks.provenance import version_differences
+from benchmarks.report import THESIS_DIR, _load, plot_curves, versions_note
 from benchmarks.stats import compare
 from benchmarks.store import atomic_write_text
 from benchmarks.tables import mean_ci
@@ -50,7 +51,7 @@ def _run_rows(records: list[dict]) -> list[dict]:
                      "children": s.get("children"), "train_steps": r.get("train_steps", r.get("global_step")),
                      "eval_steps": r.get("eval_steps", s.get("eval_steps")), "sps": r.get("steps_per_second"),
                      "train_seconds": r.get("train_seconds"), "code": (r.get("code") or {}).get("tag"),
-                     "total_curve": _total_curve(r)})
+                     "total_curve": _total_curve(r), "versions": r.get("versions") or {}})
     return rows
 
 
@@ -183,7 +184,9 @@ def _paired_row(label: str, rows: list[dict], base: dict[int, dict], name: str |
     pop = paired(*({s: r["pop_hv"] for s, r in d.items() if r.get("pop_hv") is not None} for d in (rs, base)),
                  "hypervolume")
     total = paired(*at_equal_total(rs, base), "hypervolume")
-    return f"| {name or label} | {hv} | {eum} | {pop} | {total} |"
+    mixed = sorted({d for s in rs.keys() & base.keys() for d in version_differences(rs[s]["versions"], base[s]["versions"])})
+    note = f" (versions differ: {', '.join(mixed)})" if mixed else ""
+    return f"| {name or label}{note} | {hv} | {eum} | {pop} | {total} |"
 
 
 def build_ablation(dirs: str | Path | list, out: str | Path, figures: str | Path | None = None,
@@ -197,7 +200,7 @@ def build_ablation(dirs: str | Path | list, out: str | Path, figures: str | Path
     rows = _run_rows(records)
     order = order or ["EMOS", "EMOS[thesis]", CONTROL]
     env_cfg = load_toml("envs").get("envs", {})
-    parts = []
+    parts = [versions_note(records).rstrip()]
     for env in sorted({r["env"] for r in rows}):
         budgets = sorted(set(ev[ev["env"] == env]["budget"]))
         figs = []

@@ -43,3 +43,18 @@ def command_line(argv: list[str] | None = None) -> str:
     """The command as typed: ``python -m benchmarks ARGS`` (shell-quoted) with this interpreter."""
     args = sys.argv[1:] if argv is None else list(argv)
     return shlex.join([sys.executable, "-m", "benchmarks", *args])
+
+
+# Packages whose version can change a run's numbers (the simulator, the envs, the learners, the arithmetic).
+STACK = ("mujoco", "mo-gymnasium", "gymnasium", "morl-baselines", "torch", "numpy")
+
+
+def stack_versions(versions: dict) -> str:
+    """A record's ``versions`` restricted to :data:`STACK`: ``"mujoco 4.1.0, mo-gymnasium 1.3.3, ..."``."""
+    return ", ".join(f"{p} {versions[p]}" for p in STACK if versions.get(p)) or "not recorded"
+
+
+def version_differences(a: dict, b: dict) -> list[str]:
+    """Packages of :data:`STACK` at different versions in two records' ``versions``, as ``"mujoco 4.0.1 / 4.1.0"``
+    (a package that either record does not name is not compared)."""
+    return [f"{p} {a[p]} / {b[p]}" for p in STACK if a.get(p) and b.get(p) and a[p] != b[p]]

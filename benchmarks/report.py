@@ -5,12 +5,14 @@ from __future__ import annotations
 import json
 import logging
 import re
+from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 
 from benchmarks.config import load_toml
 from benchmarks.protocol import igd_to, pareto_front
+from benchmarks.provenance import stack_versions
 from benchmarks.store import ResultsStore, atomic_write_text
 from benchmarks.tables import candidates_note, curve_label, paired_table, runs_table, summary_table, t_critical
 
@@ -119,6 +121,24 @@ def check_same_configuration(records: list[dict]) -> None:
             raise ValueError(f"records labelled {key[0]} on {key[1]} ({key[2]}) ran different configurations: {k} = "
                              f"{first[k]!r} in {first_id}, {config[k]!r} in {rid} (differing: "
                              f"{', '.join(diff)}); report them from separate folders, or run one as a named variant")
+
+
+def versions_note(records: list[dict]) -> str:
+    """The library versions (:data:`benchmarks.provenance.STACK`) the runs ran on; when there are several,
+    which label, env and seeds ran on each (a run's numbers, and a shared warm-up, hold for one version only)."""
+    by_stack: dict[str, dict[tuple, list[int]]] = defaultdict(lambda: defaultdict(list))
+    for r in records:
+        t = r["task"]
+        by_stack[stack_versions(r.get("versions") or {})][(t["label"], t["env"]["env_id"])].append(int(t["seed"]))
+    if len(by_stack) == 1:
+        return f"Library versions of every run: {next(iter(by_stack))}.\n"
+    lines = ["**The runs are on different library versions**; a paired comparison across versions does not "
+             "share its warm-up:", ""]
+    for stack, groups in sorted(by_stack.items()):
+        runs = "; ".join(f"{label} on {env} seeds {', '.join(map(str, sorted(seeds)))}"
+                         for (label, env), seeds in sorted(groups.items()))
+        lines.append(f"- {stack}: {runs}")
+    return "\n".join(lines) + "\n"
 
 
 def _budget_key(budget: str) -> tuple:
@@ -283,7 +303,8 @@ def build_report(dirs: str | Path | list, out: str | Path | None = None, thesis_
     parts = ["# Benchmark report", "", (f"Results folder: `{dir_}`" if dir_ is not None else "Results folders: " + ", ".join(f"`{d}`" for d in dirs)
              + " (a run in several: the last one's)") + f"; {len(records)} finished runs.", "",
              "IGD reference fronts (fixed for this report, written to `igd_reference.json`): "
-             + "; ".join(f"{env}: {r['source']} ({len(r['front'])} points)" for env, r in sorted(refs.items())) + ".", ""]
+             + "; ".join(f"{env}: {r['source']} ({len(r['front'])} points)" for env, r in sorted(refs.items())) + ".", "",
+             versions_note(records)]
     for budget in sorted(ev["budget"].unique()):
         for env in sorted(ev[ev["budget"] == budget]["env"].unique()):
             tag = f"{env}_{budget}"

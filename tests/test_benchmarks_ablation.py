@@ -41,7 +41,7 @@ def test_children_kept_share_per_run():
 
 def _run(label, seed, hv, eum=1.0):
     return {"label": label, "env": "e", "seed": seed, "hv": hv, "eum": eum, "card": 1, "range": None,
-            "dominated": None, "kept": None, "train_steps": 1, "eval_steps": 1, "sps": 1.0}
+            "dominated": None, "kept": None, "train_steps": 1, "eval_steps": 1, "sps": 1.0, "versions": {}}
 
 
 def test_the_thesis_configuration_is_paired_with_the_control_trained_as_it_trains():
@@ -101,3 +101,17 @@ def test_equal_total_steps_reads_both_runs_at_the_smaller_total():
     md = env_section(rows, "e", ["EMOS", "MOPPO-indep"])
     expected = paired({0: 20.0, 1: 20.0}, {0: 40.0, 1: 44.0}, "hypervolume")
     assert expected.startswith("0.48") and f" | {expected} |" in md
+
+
+def test_a_pairing_across_library_versions_is_marked():
+    from benchmarks.ablation import env_section
+
+    old, new = {"mujoco": "4.0.1", "torch": "2.13.0", "wandb": "0.29"}, {"mujoco": "4.1.0", "torch": "2.13.0", "wandb": "0.31"}
+    rows = [dict(_run("EMOS", s, 100.0 + s), versions=new) for s in (0, 1)]
+    rows += [dict(_run("MOPPO-indep", s, 90.0), versions=old if s == 1 else new) for s in (0, 1)]
+    rows += [dict(_run("EMOS[thesis]", s, 80.0), versions=new) for s in (0, 1)]
+    md = env_section(rows, "e", ["EMOS", "MOPPO-indep"])
+    with_control = md.split("Paired with MOPPO-indep on the same seeds")[1].split("Paired with")[0]
+    assert "| EMOS (versions differ: mujoco 4.1.0 / 4.0.1) |" in with_control  # seed 1's control: older simulator
+    assert "| EMOS | " in md.split("Paired with EMOS[thesis] on the same seeds")[1]  # same versions: no mark
+    assert "torch" not in md and "wandb" not in md  # equal, or not a package that changes the numbers

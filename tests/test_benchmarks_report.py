@@ -142,3 +142,23 @@ def test_curve_colours_stay_distinct_beyond_the_default_cycle():
     assert len({str(c) for c in few.values()}) == 3
     assert len({str(c) for c in many.values()}) == 15  # the default cycle has 10: 5 would repeat
     assert _colors(["b", "a", "a"]) == _colors(["a", "b"])  # one colour per label, independent of order
+
+
+def test_the_report_names_the_library_versions_and_which_runs_ran_on_each(tmp_path):
+    from benchmarks.report import versions_note
+
+    def rec(label, seed, mujoco):
+        r = _record("emos", label, seed, "frozen-obs", {1000: [[1, 1]]}, 1.0)
+        r["versions"] = {"mujoco": mujoco, "numpy": "2.4.6", "wandb": "0.31.0"}
+        return r
+    same = versions_note([rec("EMOS", 0, "4.1.0"), rec("CAPQL", 0, "4.1.0")])
+    assert same == "Library versions of every run: mujoco 4.1.0, numpy 2.4.6.\n"
+    mixed = versions_note([rec("EMOS", 1, "4.0.1"), rec("EMOS", 0, "4.0.1"), rec("CAPQL", 0, "4.1.0")])
+    assert "different library versions" in mixed
+    assert f"- mujoco 4.0.1, numpy 2.4.6: EMOS on {ENV} seeds 0, 1" in mixed
+    assert f"- mujoco 4.1.0, numpy 2.4.6: CAPQL on {ENV} seeds 0" in mixed
+    store = ResultsStore(tmp_path / "res")
+    for r in (rec("EMOS", 0, "4.0.1"), rec("EMOS", 1, "4.1.0")):
+        store.save(r)
+    md = (build_report(tmp_path / "res", tmp_path / "rep", thesis_dir=tmp_path / "no") / "report.md").read_text()
+    assert f"- mujoco 4.1.0, numpy 2.4.6: EMOS on {ENV} seeds 1" in md
