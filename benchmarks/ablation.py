@@ -31,7 +31,8 @@ DEFAULT = "EMOS"  # the default configuration; its variants (EMOS[NAME]) are als
 # EMOS configurations paired also with the control trained as they train (same normalizers and start states)
 SAME_TRAINING = {THESIS: "MOPPO-indep[thesis-training]", "EMOS[shared-norm]": "MOPPO-indep[shared-training]",
                  "EMOS[member-norm]": "MOPPO-indep[member-training]",
-                 "EMOS[eval-budget]": "MOPPO-indep[eval-budget-training]"}
+                 "EMOS[eval-budget]": "MOPPO-indep[eval-budget-training]",
+                 "EMOS[eval-budget-2ep]": "MOPPO-indep[eval-budget-2ep-training]"}
 PROTOCOL = "frozen-obs"
 
 
