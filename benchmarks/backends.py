@@ -3,8 +3,9 @@
 Local backend: every run is its own spawned process (at most ``workers`` at a time), so a worker that
 crashes, even by a signal, fails only its own run; a run past its timeout is killed and recorded as
 "timeout". Every worker dies with the runner (``PR_SET_PDEATHSIG`` on Linux, and a watchdog thread
-polling the parent pid everywhere), armed before the worker imports anything heavy (:mod:`benchmarks.spawned`). Ctrl-C or SIGTERM stops the grid: the in-flight runs are killed and
-recorded as "interrupted" (re-running the grid runs them again; finished runs are kept).
+polling the parent pid everywhere), armed before the worker imports anything heavy
+(:mod:`benchmarks.spawned`). Ctrl-C or SIGTERM stops the grid: the in-flight runs are killed and recorded
+as "interrupted" (re-running the grid runs them again; finished runs are kept).
 """
 
 from __future__ import annotations
