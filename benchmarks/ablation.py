@@ -32,7 +32,8 @@ DEFAULT = "EMOS"  # the default configuration; its variants (EMOS[NAME]) are als
 SAME_TRAINING = {THESIS: "MOPPO-indep[thesis-training]", "EMOS[shared-norm]": "MOPPO-indep[shared-training]",
                  "EMOS[member-norm]": "MOPPO-indep[member-training]",
                  "EMOS[eval-budget]": "MOPPO-indep[eval-budget-training]",
-                 "EMOS[eval-budget-2ep]": "MOPPO-indep[eval-budget-2ep-training]"}
+                 "EMOS[eval-budget-2ep]": "MOPPO-indep[eval-budget-2ep-training]",
+                 "EMOS[eval-budget-member]": "MOPPO-indep[eval-budget-member-training]"}
 PROTOCOL = "frozen-obs"
 
 

@@ -4,7 +4,7 @@ Local backend: every run is its own spawned process (at most ``workers`` at a ti
 crashes, even by a signal, fails only its own run; a run past its timeout is killed and recorded as
 "timeout". Every worker dies with the runner (``PR_SET_PDEATHSIG`` on Linux, and a watchdog thread
 polling the parent pid everywhere), armed before the worker imports anything heavy
-(:mod:`benchmarks.spawned`). Ctrl-C or SIGTERM stops the grid: the in-flight runs are killed and recorded
+(:mod:`emos_plugin.lifecycle`). Ctrl-C or SIGTERM stops the grid: the in-flight runs are killed and recorded
 as "interrupted" (re-running the grid runs them again; finished runs are kept).
 """
 
@@ -21,9 +21,9 @@ from typing import Callable, Sequence
 
 from tqdm.auto import tqdm
 
-from benchmarks import spawned
 from benchmarks.runner import RunTask, run_one
 from benchmarks.store import ResultsStore
+from emos_plugin import lifecycle
 from emos_plugin.workers import init_ray
 
 logger = logging.getLogger(__name__)
@@ -48,7 +48,7 @@ def _stopped(task: RunTask, status: str, error: str, started: float | None = Non
 
 
 def _worker(conn: Connection, task: RunTask, level: int, target: Callable[[RunTask], dict]) -> None:
-    """Body of a run's process (under :func:`benchmarks.spawned.entry`): leave Ctrl-C to the runner, run, send
+    """Body of a run's process (under :func:`emos_plugin.lifecycle.entry`): leave Ctrl-C to the runner, run, send
     the record back."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the runner stops the grid and records this run
     import torch
@@ -147,7 +147,7 @@ def run_local(tasks: Sequence[RunTask], store: ResultsStore, workers: int | None
             while pending and len(running) < workers:
                 task = pending.pop(0)
                 recv, send = ctx.Pipe(duplex=False)
-                proc = spawned.process(ctx, _worker, (task, level, target), passed=(send,),
+                proc = lifecycle.process(ctx, _worker, (task, level, target), passed=(send,),
                                        name=f"bench-{task.run_id}")
                 proc.start()
                 send.close()

@@ -19,10 +19,10 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
-from benchmarks import spawned
 from benchmarks.config import CONFIG_DIR, AlgoSpec, EnvProtocol, resolve_algo, validate_spec
 from benchmarks.runner import RunTask, run_one
 from benchmarks.space import Param, grid_space, space_fingerprint
+from emos_plugin import lifecycle
 
 logger = logging.getLogger(__name__)
 TUNED_FILE = CONFIG_DIR / "tuned.toml"
@@ -236,7 +236,7 @@ def optimize(url: str, name: str, objective: Objective, trials: int, sampler: st
 
 
 def _worker(level: int, args: tuple) -> None:
-    """Body of a study's worker process (under :func:`benchmarks.spawned.entry`, which dies with the parent)."""
+    """Body of a study's worker process (under :func:`emos_plugin.lifecycle.entry`, which dies with the parent)."""
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s[%(process)d]: %(message)s")
     optimize(*args)
 
@@ -268,7 +268,7 @@ def run_study(url: str, name: str, objective: Objective, settings: dict, trials:
     else:
         ctx = mp.get_context("spawn")
         level = logging.getLogger().getEffectiveLevel()
-        procs = [spawned.process(ctx, _worker, (level, a), name=f"tune-worker-{i}") for i, a in enumerate(args)]
+        procs = [lifecycle.process(ctx, _worker, (level, a), name=f"tune-worker-{i}") for i, a in enumerate(args)]
         for p in procs:
             p.start()
         for p in procs:

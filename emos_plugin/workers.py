@@ -18,8 +18,8 @@ import io
 import logging
 import multiprocessing
 import os
+import pickle
 import socket
-import sys
 import types
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -32,6 +32,7 @@ import mo_gymnasium as mo_gym
 import numpy as np
 import torch as th
 
+from emos_plugin import lifecycle
 from emos_plugin.evaluation import evaluate_networks
 from emos_plugin.normalization import NormalizerState, ObservationStats
 from emos_plugin.seeding import TRAIN_SEEDS, derived_seed, iteration_seeds
@@ -229,21 +230,9 @@ def merge_evaluations(parts: list[tuple[list[int], EvalTask]], results: list[tup
 _WORKER: Optional[MemberWorker] = None
 
 
-def _die_with_parent() -> None:
-    """Linux: the worker gets SIGKILL when the process that spawned it dies (no orphans after a kill -9)."""
-    if sys.platform.startswith("linux"):
-        import ctypes
-        import signal
-
-        with contextlib.suppress(OSError, AttributeError):
-            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-
-
-def _init_process(spec: WorkerSpec, parent: int) -> None:
+def _init_process(spec: WorkerSpec) -> None:
+    """Pool initializer, run under :func:`emos_plugin.lifecycle.entry` (the death signal is armed first)."""
     global _WORKER
-    _die_with_parent()
-    if os.getppid() != parent:  # the parent died before prctl took effect
-        os._exit(1)
     th.set_num_threads(1)
     _WORKER = MemberWorker(spec)
 
@@ -258,7 +247,8 @@ class ProcessPool:
     def __init__(self, spec: WorkerSpec, workers: int):
         self.workers = workers
         self._executor = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                                             initializer=_init_process, initargs=(spec, os.getpid()))
+                                             initializer=lifecycle.entry,
+                                             initargs=(os.getpid(), pickle.dumps((_init_process, (spec,)))))
 
     def map(self, method: str, tasks: list) -> list:
         """Results of ``MemberWorker.<method>(task)`` for every task, in order."""

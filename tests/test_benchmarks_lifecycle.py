@@ -164,12 +164,40 @@ def test_a_worker_still_loading_its_run_dies_with_the_runner(tmp_path):
 
 
 def test_the_spawn_entry_point_imports_only_the_standard_library():
-    code = "import sys, benchmarks.spawned; print(' '.join(sorted(sys.modules)))"
+    code = "import sys, emos_plugin.lifecycle; print(' '.join(sorted(sys.modules)))"
     loaded = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
                             check=True).stdout.split()
-    heavy = [m for m in loaded if m.split(".")[0] in {"torch", "numpy", "mujoco", "gymnasium", "emos_plugin"}
-             or (m.startswith("benchmarks.") and m != "benchmarks.spawned")]
-    assert "benchmarks.spawned" in loaded and not heavy
+    heavy = [m for m in loaded if m.split(".")[0] in {"torch", "numpy", "mujoco", "gymnasium", "benchmarks"}
+             or (m.startswith("emos_plugin.") and m != "emos_plugin.lifecycle")]
+    assert "emos_plugin.lifecycle" in loaded and not heavy
+
+
+SLOW_POOL = """
+import sys, time
+from emos_plugin.workers import ProcessPool, WorkerSpec
+import lifecycle_targets
+spec = WorkerSpec("mo-hopper-2d-v4", 1, 0, 0.99, "t", (8,), True, False, {"slow": lifecycle_targets.SlowToUnpickle()})
+pool = ProcessPool(spec, 1)
+pool._executor.submit(time.sleep, 60)
+time.sleep(120)
+"""
+
+
+def test_an_emos_worker_still_loading_dies_with_its_parent(tmp_path):
+    # EMOS's own process pool (workers > 1): the worker spends 30 s unpickling its spec; the pool's initializer
+    # arms the death signal before that, so a kill -9 of the training process ends the worker at once
+    env = dict(os.environ, WANDB_MODE="disabled", PYTHONPATH=os.pathsep.join([str(ROOT / "tests"), str(ROOT)]))
+    parent = subprocess.Popen([sys.executable, "-c", SLOW_POOL], cwd=ROOT, env=env,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        workers = _workers_of(parent)
+        time.sleep(2.0)
+        assert all(w.is_running() for w in workers)  # still loading
+        parent.kill()
+        parent.wait()
+        assert _gone(workers, timeout=5), "an EMOS worker still loading outlived its parent"
+    finally:
+        _cleanup(parent)
 
 
 def test_sigterm_records_in_flight_runs_as_interrupted_and_resume_reruns_them(tmp_path):

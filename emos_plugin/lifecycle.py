@@ -1,11 +1,12 @@
 """Spawned processes that die with their parent from their first instruction.
 
-A spawned child unpickles its target and arguments before it runs anything; for a benchmark run that
-unpickling imports the runner, torch and MuJoCo (seconds of CPU, far more on a loaded machine), and a
-death signal armed only afterwards leaves a child alive for that long when its parent is killed. Here
-the child's target is :func:`entry` of this module, which imports only the standard library (and
-``benchmarks/__init__`` imports nothing): it arms the death signal, then unpickles and runs the real
-target.
+A spawned child unpickles its target and arguments before it runs anything; for an EMOS worker or a
+benchmark run that unpickling imports the library, torch and MuJoCo (seconds of CPU, far more on a
+loaded machine), and a death signal armed only afterwards leaves a child alive for that long when its
+parent is killed. Here the child's target (or a process pool's initializer) is :func:`entry` of this
+module, which imports only the standard library (and the package's ``__init__`` imports nothing
+eagerly): it arms the death signal, then unpickles and runs the real target. Used by
+:class:`emos_plugin.workers.ProcessPool` and by the benchmark runner's and tuner's workers.
 """
 
 from __future__ import annotations
