@@ -145,33 +145,6 @@ run_local([task("capql", steps=200, every=100)], ResultsStore(sys.argv[1]), work
 """
 
 
-def test_a_worker_still_loading_its_run_dies_with_the_runner(tmp_path):
-    # the worker spends 30 s unpickling its target (as a starved worker spends importing torch and MuJoCo);
-    # its death signal is armed before that, so a kill -9 of the runner ends it at once
-    env = dict(os.environ, WANDB_MODE="disabled", PYTHONPATH=os.pathsep.join([str(ROOT / "tests"), str(ROOT)]))
-    runner = subprocess.Popen([sys.executable, "-c", SLOW_START, str(tmp_path)], cwd=ROOT, env=env,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    try:
-        workers = _workers_of(runner)
-        time.sleep(2.0)
-        assert all(w.is_running() for w in workers)  # still loading
-        runner.kill()
-        runner.wait()
-        assert _gone(workers, timeout=5), "a worker still loading its run outlived the runner"
-    finally:
-        _cleanup(runner)
-    assert not ResultsStore(tmp_path).records()
-
-
-def test_the_spawn_entry_point_imports_only_the_standard_library():
-    code = "import sys, emos_plugin.lifecycle; print(' '.join(sorted(sys.modules)))"
-    loaded = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
-                            check=True).stdout.split()
-    heavy = [m for m in loaded if m.split(".")[0] in {"torch", "numpy", "mujoco", "gymnasium", "benchmarks"}
-             or (m.startswith("emos_plugin.") and m != "emos_plugin.lifecycle")]
-    assert "emos_plugin.lifecycle" in loaded and not heavy
-
-
 SLOW_POOL = """
 import sys, time
 from emos_plugin.workers import ProcessPool, WorkerSpec
@@ -183,11 +156,13 @@ time.sleep(120)
 """
 
 
-def test_an_emos_worker_still_loading_dies_with_its_parent(tmp_path):
-    # EMOS's own process pool (workers > 1): the worker spends 30 s unpickling its spec; the pool's initializer
-    # arms the death signal before that, so a kill -9 of the training process ends the worker at once
+@pytest.mark.parametrize("script", [SLOW_START, SLOW_POOL], ids=["benchmark-runner", "emos-process-pool"])
+def test_a_worker_still_loading_dies_with_its_parent(tmp_path, script):
+    # the worker spends 30 s unpickling its target (the runner's) or its spec (EMOS's pool, workers > 1), as a
+    # starved worker spends importing torch and MuJoCo; its death signal is armed before that, so a kill -9 of
+    # the parent ends it at once
     env = dict(os.environ, WANDB_MODE="disabled", PYTHONPATH=os.pathsep.join([str(ROOT / "tests"), str(ROOT)]))
-    parent = subprocess.Popen([sys.executable, "-c", SLOW_POOL], cwd=ROOT, env=env,
+    parent = subprocess.Popen([sys.executable, "-c", script, str(tmp_path)], cwd=ROOT, env=env,
                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         workers = _workers_of(parent)
@@ -195,9 +170,19 @@ def test_an_emos_worker_still_loading_dies_with_its_parent(tmp_path):
         assert all(w.is_running() for w in workers)  # still loading
         parent.kill()
         parent.wait()
-        assert _gone(workers, timeout=5), "an EMOS worker still loading outlived its parent"
+        assert _gone(workers, timeout=5), "a worker still loading outlived its parent"
     finally:
         _cleanup(parent)
+    assert not ResultsStore(tmp_path).records()
+
+
+def test_the_spawn_entry_point_imports_only_the_standard_library():
+    code = "import sys, emos_plugin.lifecycle; print(' '.join(sorted(sys.modules)))"
+    loaded = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                            check=True).stdout.split()
+    heavy = [m for m in loaded if m.split(".")[0] in {"torch", "numpy", "mujoco", "gymnasium", "benchmarks"}
+             or (m.startswith("emos_plugin.") and m != "emos_plugin.lifecycle")]
+    assert "emos_plugin.lifecycle" in loaded and not heavy
 
 
 def test_sigterm_records_in_flight_runs_as_interrupted_and_resume_reruns_them(tmp_path):
