@@ -47,6 +47,11 @@ def entry(parent_pid: int, payload: bytes, *passed: Any) -> None:
     target(*passed, *args)
 
 
+def deferred(target: Callable[..., None], args: tuple = ()) -> tuple[int, bytes]:
+    """The first two arguments of :func:`entry` for running ``target(*args)`` in a child of this process."""
+    return os.getpid(), pickle.dumps((target, args))
+
+
 def process(ctx: BaseContext, target: Callable[..., None], args: tuple = (), passed: tuple = (),
             name: str | None = None) -> BaseProcess:
     """A (not yet started) ``ctx`` process running ``target(*passed, *args)`` that dies with this process.
@@ -55,5 +60,4 @@ def process(ctx: BaseContext, target: Callable[..., None], args: tuple = (), pas
     the death signal is armed; ``passed`` (pipe ends and other objects that only multiprocessing can
     send) go to the child as multiprocessing sends a process's arguments.
     """
-    payload = pickle.dumps((target, args))
-    return ctx.Process(target=entry, args=(os.getpid(), payload, *passed), name=name)
+    return ctx.Process(target=entry, args=(*deferred(target, args), *passed), name=name)

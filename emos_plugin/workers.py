@@ -18,7 +18,6 @@ import io
 import logging
 import multiprocessing
 import os
-import pickle
 import socket
 import types
 from concurrent.futures import ProcessPoolExecutor
@@ -248,7 +247,7 @@ class ProcessPool:
         self.workers = workers
         self._executor = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
                                              initializer=lifecycle.entry,
-                                             initargs=(os.getpid(), pickle.dumps((_init_process, (spec,)))))
+                                             initargs=lifecycle.deferred(_init_process, (spec,)))
 
     def map(self, method: str, tasks: list) -> list:
         """Results of ``MemberWorker.<method>(task)`` for every task, in order."""
