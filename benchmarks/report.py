@@ -68,7 +68,8 @@ def _run_row(r: dict) -> dict:
             "eval_steps": r.get("eval_steps", (r.get("algo_summary") or {}).get("eval_steps")),
             "train_seconds": r.get("train_seconds"), "peak_rss_mb": r.get("peak_rss_mb"),
             "load_1min_mean": r.get("load_1min_mean", float("nan")),
-            "commit": (r.get("code") or {}).get("commit"), "dirty": (r.get("code") or {}).get("dirty")}
+            "commit": (r.get("code") or {}).get("commit"), "dirty": (r.get("code") or {}).get("dirty"),
+            "ended_before_budget": bool(r.get("ended_before_budget", False))}
 
 
 def _load(dirs: Path | str | list):

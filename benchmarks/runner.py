@@ -93,6 +93,10 @@ class RunStopped(Exception):
     """Raised by the evaluator when its ``on_eval`` hook asks to stop the run (e.g. a pruned sweep trial)."""
 
 
+# A wall-clock run whose training took less than this share of its minutes ended at the step total its
+# adapter estimated (minutes x 60 x nominal_steps_per_second), not at the clock: recorded and logged.
+CLOCK_USED_FLOOR = 0.95
+
 # on_eval(rows) -> True to stop the run; called after every intermediate (not the final) evaluation.
 EvalHook = Callable[[list], bool]
 
@@ -232,6 +236,12 @@ def run_one(task: RunTask, on_eval: EvalHook | None = None) -> dict:
         adapter.train(total, evaluator)
         train_s = evaluator.train_seconds()
         step = adapter.global_step()
+        short = task.minutes is not None and train_s < CLOCK_USED_FLOOR * 60.0 * task.minutes
+        if short:  # the algorithm reached the step total it was given before the clock ran out
+            logger.warning("run %s ended its training after %.0f s of a %.0f s budget, at step %d of the %d it was "
+                           "given: raise its nominal_steps_per_second", task.run_id, train_s, 60.0 * task.minutes,
+                           step, total)
+        record["ended_before_budget"] = bool(short)
         final = evaluator.evaluate(step, final=True)
         record.update(status="finished", global_step=step, train_steps=adapter.train_steps(),
                       algo_summary=adapter.summary(),

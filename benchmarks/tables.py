@@ -115,7 +115,7 @@ def paired_table(ev, budget: str, focus_algos: tuple = ("emos",)) -> str:
 def runs_table(ev, runs, budget: str) -> str:
     """One row per run (final evaluation), so per-seed differences and the machine's load stay visible."""
     cols = ["run_id", "steps_per_second", "train_seconds", "peak_rss_mb", "load_1min_mean", "train_steps", "eval_steps",
-            "commit", "dirty"]
+            "commit", "dirty", "ended_before_budget"]
     finals = _finals(ev, budget).drop(columns=["train_steps", "eval_steps", "train_seconds"], errors="ignore")
     g = finals.merge(runs[cols], on="run_id")
     lines = [f"#### Budget `{budget}`: every run", "",
@@ -123,10 +123,14 @@ def runs_table(ev, runs, budget: str) -> str:
              "peak RSS MB | hypervolume | eum | cardinality | commit |", "|---" * 13 + "|"]
     for _, r in g.sort_values(["env", "label", "protocol", "seed"]).iterrows():
         commit = (str(r["commit"])[:10] if r["commit"] else "?") + ("+dirty" if r["dirty"] is True else "")
+        short = " (step total)" if bool(r["ended_before_budget"]) else ""
         lines.append(f"| {r['env']} | {curve_label(r['label'], r['protocol'])} | {r['seed']} | {_int(r['train_steps'])} | "
-                     f"{_int(r['eval_steps'])} | {r['train_seconds'] / 60:.1f} | {r['steps_per_second']:.1f} | "
+                     f"{_int(r['eval_steps'])} | {r['train_seconds'] / 60:.1f}{short} | {r['steps_per_second']:.1f} | "
                      f"{r['load_1min_mean']:.1f} | {r['peak_rss_mb']:.0f} | {r['hypervolume']:,.0f} | {r['eum']:.1f} | "
                      f"{r['cardinality']} | {commit} |")
+    if g["ended_before_budget"].astype(bool).any():
+        lines += ["", "(step total): a wall-clock run whose training ended before its minutes, at the step total "
+                  "its adapter estimated (minutes x 60 x nominal_steps_per_second); it did not use its whole budget."]
     return "\n".join(lines) + "\n"
 
 

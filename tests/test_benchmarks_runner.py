@@ -48,11 +48,33 @@ def test_every_algorithm_on_a_tiny_step_budget(algo, protocols):
 
 
 def test_wall_clock_budget_stops_training():
-    rec = run_one(dataclasses.replace(task("capql"), steps=None, minutes=0.05, eval_every_steps=None,
-                                      eval_every_seconds=1.0))
+    # 12 s: longer than CAPQL's first step in a fresh process (torch and MuJoCo warm-up, up to ~9 s here),
+    # which the clock counts
+    rec = run_one(dataclasses.replace(task("capql"), steps=None, minutes=0.2, eval_every_steps=None,
+                                      eval_every_seconds=2.0))
     assert rec["status"] == "finished", rec.get("traceback")
-    assert 3.0 <= rec["train_seconds"] < 6.0  # 3 s budget, checked every env step
-    assert len({e["global_step"] for e in rec["evaluations"]}) >= 2  # 1 s evaluation points + the final one
+    assert 12.0 <= rec["train_seconds"] < 15.0  # checked every env step
+    assert len({e["global_step"] for e in rec["evaluations"]}) >= 2  # 2 s evaluation points + the final one
+    assert rec["ended_before_budget"] is False
+
+
+def test_a_wall_clock_run_that_reaches_its_step_estimate_first_is_flagged(tmp_path, caplog):
+    # 1 step/s of nominal speed: EMOS gets its warm-up (512 steps) as step total and ends long before 30 s
+    slow = {"emos": {"bench": {"nominal_steps_per_second": 1}}}
+    rec = run_one(dataclasses.replace(task("emos", overrides=slow), steps=None, minutes=0.5, eval_every_steps=None,
+                                      eval_every_seconds=60.0))
+    assert rec["status"] == "finished", rec.get("traceback")
+    assert rec["global_step"] <= 512 and rec["train_seconds"] < 0.95 * 30  # real steps: autoresets not counted
+    assert rec["ended_before_budget"] is True
+    assert any("raise its nominal_steps_per_second" in m for m in caplog.messages)
+    from benchmarks.report import _load
+    from benchmarks.store import ResultsStore
+    from benchmarks.tables import runs_table
+
+    ResultsStore(tmp_path).save(rec)
+    _, ev, runs = _load(tmp_path)
+    row = next(line for line in runs_table(ev, runs, "min0.5").splitlines() if line.startswith(f"| {ENV} | EMOS"))
+    assert " (step total) |" in row
 
 
 def test_pgmorl_raw_protocol_is_pgmorls_own_archive():
