@@ -1,4 +1,5 @@
-"""Command line: ``python -m benchmarks run ...``, ``report DIR``, ``ablation DIR``, ``tune ...`` and ``drain OUT``."""
+"""Command line: ``python -m benchmarks run ...``, ``report EXPERIMENT|DIR``, ``ablation EXPERIMENT|DIR``,
+``migrate DIR``, ``tune ...`` and ``drain OUT``."""
 
 from __future__ import annotations
 
@@ -61,9 +62,15 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def add_report_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("report", help="figures and markdown tables from one or several results folders")
-    p.add_argument("dir", nargs="+", help="results folder(s) of `run`; a run in several: the last folder's")
-    p.add_argument("--out", default=None, help="report folder (default: the last DIR/report)")
+    p = sub.add_parser("report", help="figures and markdown tables of an experiment or of results folders")
+    p.add_argument("dir", nargs="+", metavar="EXPERIMENT|DIR",
+                   help="an experiment of benchmarks/experiments.toml, or results folder(s) of `run`; a run in "
+                        "several: the last folder's")
+    p.add_argument("--out", default=None, help="report folder (default: the experiment's report, else the last "
+                                               "DIR/report)")
+    p.add_argument("--headline", default=None, metavar="BUDGET",
+                   help="headline budget of the primary comparisons, e.g. steps1000000 (default: the experiment's, "
+                        "else the largest budget EMOS ran at)")
     p.add_argument("--thesis-curves", default=None, help="folder of the thesis's curves (default: shared reference)")
     p.add_argument("--igd-reference", default=None, metavar="JSON",
                    help="fixed IGD reference fronts {env: [[...], ...]} (e.g. another report's igd_reference.json); "
@@ -170,27 +177,55 @@ def cmd_drain(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
+    from benchmarks.experiments import default_out, resolve
     from benchmarks.report import build_report
 
-    out = build_report(args.dir, args.out, args.thesis_curves, args.igd_reference)
+    dirs, exp = resolve(args.dir)
+    out = build_report(dirs, args.out or default_out(exp, "report"), args.thesis_curves, args.igd_reference,
+                       args.headline or (exp.headline if exp else None), exp.name if exp else None)
     logger.info("report written to %s", out)
     return 0
 
 
 def add_ablation_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("ablation", help="per-seed ablation tables against the independent-MOPPO control")
-    p.add_argument("dir", nargs="+", help="results folder(s) of `run` (a run found in several: the last folder's)")
-    p.add_argument("--out", required=True, help="markdown file to write (e.g. docs/ablation-results.md)")
-    p.add_argument("--figures", default=None, help="folder of the curve figures (default: OUT's folder/figures)")
+    p.add_argument("dir", nargs="+", metavar="EXPERIMENT|DIR",
+                   help="an experiment of benchmarks/experiments.toml, or results folder(s) of `run` (a run found "
+                        "in several: the last folder's)")
+    p.add_argument("--out", default=None, help="markdown file to write (e.g. docs/ablation-results.md; default: "
+                                               "the experiment's ablation file)")
+    p.add_argument("--figures", default=None, help="folder of the curve figures (default: the experiment's, else "
+                                                   "OUT's folder/figures)")
     p.add_argument("--thesis-curves", default=None, help="folder of the thesis's curves (default: shared reference)")
     p.set_defaults(func=cmd_ablation)
 
 
 def cmd_ablation(args: argparse.Namespace) -> int:
     from benchmarks.ablation import build_ablation
+    from benchmarks.experiments import default_out, resolve
 
-    out = build_ablation(args.dir, args.out, args.figures, args.thesis_curves)
+    dirs, exp = resolve(args.dir)
+    out = args.out or default_out(exp, "ablation")
+    if out is None:
+        raise ValueError("ablation needs --out FILE (the experiment names no ablation file)" if exp else
+                         "ablation of results folders needs --out FILE")
+    out = build_ablation(dirs, out, args.figures or default_out(exp, "figures"), args.thesis_curves)
     logger.info("ablation tables written to %s", out)
+    return 0
+
+
+def add_migrate_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("migrate", help="mark the fields older records lack as unknown (null, listed in the "
+                                       "record's \"missing\"), in place; nothing is estimated")
+    p.add_argument("dir", nargs="+", metavar="DIR", help="results folder(s) of `run`")
+    p.set_defaults(func=cmd_migrate)
+
+
+def cmd_migrate(args: argparse.Namespace) -> int:
+    from benchmarks.migrate import migrate_folder
+
+    for d in args.dir:
+        logger.info("%s: %d records migrated", d, migrate_folder(d))
     return 0
 
 
@@ -284,6 +319,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_run_parser(sub)
     add_report_parser(sub)
     add_ablation_parser(sub)
+    add_migrate_parser(sub)
     add_tune_parser(sub)
     add_drain_parser(sub)
     return parser

@@ -10,7 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.archive import rule_table
 from benchmarks.config import load_toml
+from benchmarks.family import budget_key as _budget_key
+from benchmarks.family import build_family, family_section
 from benchmarks.protocol import igd_to, pareto_front
 from benchmarks.provenance import stack_versions
 from benchmarks.store import ResultsStore, atomic_write_text
@@ -64,7 +67,7 @@ def _run_row(r: dict) -> dict:
     return {"run_id": r["run_id"], "label": r["task"]["label"], "env": r["task"]["env"]["env_id"],
             "seed": r["task"]["seed"], "budget": r["task"]["budget_tag"],
             "steps_per_second": r.get("steps_per_second"), "global_step": r.get("global_step"),
-            "train_steps": r.get("train_steps", r.get("global_step")),
+            "train_steps": r.get("train_steps"),
             "eval_steps": r.get("eval_steps", (r.get("algo_summary") or {}).get("eval_steps")),
             "train_seconds": r.get("train_seconds"), "peak_rss_mb": r.get("peak_rss_mb"),
             "load_1min_mean": r.get("load_1min_mean", float("nan")),
@@ -124,6 +127,19 @@ def check_same_configuration(records: list[dict]) -> None:
                              f"{', '.join(diff)}); report them from separate folders, or run one as a named variant")
 
 
+def missing_note(records: list[dict]) -> str:
+    """Which records lack which fields (a migrated record's ``missing`` list, :mod:`benchmarks.migrate`): the
+    tables show those values as unknown."""
+    by_field: dict[str, int] = defaultdict(int)
+    for r in records:
+        for key in r.get("missing") or []:
+            by_field[key] += 1
+    if not by_field:
+        return ""
+    return ("Fields some records do not carry (shown as unknown, never estimated): "
+            + "; ".join(f"`{k}` in {n} of {len(records)} records" for k, n in sorted(by_field.items())) + ".\n")
+
+
 def versions_note(records: list[dict]) -> str:
     """The library versions (:data:`benchmarks.provenance.STACK`) the runs ran on; when there are several,
     which label, env and seeds ran on each (a run's numbers, and a shared warm-up, hold for one version only)."""
@@ -140,12 +156,6 @@ def versions_note(records: list[dict]) -> str:
                          for (label, env), seeds in sorted(groups.items()))
         lines.append(f"- {stack}: {runs}")
     return "\n".join(lines) + "\n"
-
-
-def _budget_key(budget: str) -> tuple:
-    """Order budgets: step budgets after minute budgets, each by size (the largest budget sorts last)."""
-    m = re.fullmatch(r"(steps|min)([0-9.]+)", budget)
-    return (m.group(1) == "steps", float(m.group(2))) if m else (False, 0.0)
 
 
 def igd_references(ev, given: dict | None = None) -> dict:
@@ -284,9 +294,14 @@ def plot_best_fronts(ev, env: str, budget: str, path: Path) -> Path:
 
 
 def build_report(dirs: str | Path | list, out: str | Path | None = None, thesis_dir: str | Path | None = None,
-                 igd_reference: str | Path | None = None) -> Path:
+                 igd_reference: str | Path | None = None, headline: str | None = None,
+                 experiment: str | None = None) -> Path:
     """Write ``report.md``, ``curves_*.png``, ``front_*.png``, ``evaluations_igd.csv`` and the IGD reference
-    fronts ``igd_reference.json`` of one or several results folders (see :func:`_load`) into ``out``."""
+    fronts ``igd_reference.json`` of one or several results folders (see :func:`_load`) into ``out``.
+
+    Every table reports both archive rules (:mod:`benchmarks.archive`); the primary comparisons
+    (:mod:`benchmarks.family`, headline budget ``headline`` or the largest EMOS ran at) are Holm-corrected.
+    ``experiment``: the manifest name the folders came from (named in the report)."""
     dirs = [Path(d) for d in ([dirs] if isinstance(dirs, (str, Path)) else dirs)]
     for d in dirs:
         if not (d / "runs").is_dir():
@@ -301,8 +316,12 @@ def build_report(dirs: str | Path | list, out: str | Path | None = None, thesis_
     given = json.loads(Path(igd_reference).read_text()) if igd_reference is not None else None
     refs = igd_references(ev, given)
     ev = add_igd(ev, refs)
-    parts = ["# Benchmark report", "", (f"Results folder: `{dir_}`" if dir_ is not None else "Results folders: " + ", ".join(f"`{d}`" for d in dirs)
+    rules = add_igd(rule_table(records), refs)
+    family = build_family(rules, headline)
+    parts = ["# Benchmark report", "", (f"Experiment `{experiment}` (benchmarks/experiments.toml). " if experiment else "")
+             + (f"Results folder: `{dir_}`" if dir_ is not None else "Results folders: " + ", ".join(f"`{d}`" for d in dirs)
              + " (a run in several: the last one's)") + f"; {len(records)} finished runs.", "",
+             missing_note(records),
              "IGD reference fronts (fixed for this report, written to `igd_reference.json`): "
              + "; ".join(f"{env}: {r['source']} ({len(r['front'])} points)" for env, r in sorted(refs.items())) + ".", "",
              versions_note(records)]
@@ -312,8 +331,9 @@ def build_report(dirs: str | Path | list, out: str | Path | None = None, thesis_
             c = plot_curves(ev, env, budget, out / f"curves_{tag}.png", thesis, env_cfg.get(env, {}).get("thesis_curves"))
             f = plot_best_fronts(ev, env, budget, out / f"front_{tag}.png")
             parts += [f"### {env}, {budget}", "", f"![curves]({c.name})", "", f"![fronts]({f.name})", ""]
-        parts += [candidates_note(ev, budget), summary_table(ev, runs, budget), paired_table(ev, budget),
-                  runs_table(ev, runs, budget)]
+        parts += [candidates_note(ev, budget), summary_table(rules, runs, budget),
+                  paired_table(rules, budget, family=family), runs_table(ev, runs, budget, rules)]
+    parts.insert(parts.index(versions_note(records)) + 1, family_section(family))
     csv = ev.assign(front=[json.dumps(f) for f in ev["front"]]).to_csv(index=False)
     atomic_write_text(out / "evaluations_igd.csv", csv)
     atomic_write_text(out / "igd_reference.json", json.dumps({env: r["front"].tolist() for env, r in refs.items()}))

@@ -16,6 +16,7 @@ import mo_gymnasium as mo_gym
 import numpy as np
 
 from emos_plugin import persistence
+from benchmarks.archive import population_entry
 from benchmarks.config import AlgoSpec, EnvProtocol, config_hash
 from benchmarks.protocol import EnvPool, front_metrics, pareto_front, rollout
 from benchmarks.provenance import code_version
@@ -162,11 +163,14 @@ class Evaluator:
             else:
                 points = np.asarray(cand, dtype=np.float64)
             metrics = front_metrics(points, env.ref_point, env.num_eum_weights)
+            population = population_entry(points, self.adapter.current_policies(protocol), env.ref_point,
+                                          env.num_eum_weights)
             rows.append({"run_id": self.task.run_id, "algo": self.task.algo.algo, "variant": self.task.algo.variant,
                          "label": self.task.algo.label, "env": env.env_id, "seed": self.task.seed,
                          "budget": self.task.budget_tag, "protocol": protocol, "global_step": int(step),
                          "train_steps": int(self.adapter.train_steps()), "eval_steps": int(self.adapter.eval_steps()), "train_seconds": round(train_s, 3), "final": bool(final), "num_candidates": int(len(points)),
-                         **metrics, "front": pareto_front(points).round(4).tolist()})
+                         **metrics, "front": pareto_front(points).round(4).tolist(),
+                         **({"population": population} if population is not None else {})})
         self.eval_seconds += time.perf_counter() - start
         self.peak_rss_mb = max(self.peak_rss_mb, _rss_mb())
         self.loads.append(_load())

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from benchmarks.stats import compare
+from benchmarks.archive import NO_POPULATION, RULE_NAMES, RULES
+from benchmarks.family import PRIMARY_METRIC, Family, build_family, paired_on_seeds, seed_values
 
 TABLE_METRICS = ("hypervolume", "eum", "sparsity", "cardinality", "igd")
 PAIRED_METRICS = ("hypervolume", "eum", "cardinality", "sparsity", "igd")
@@ -47,27 +48,57 @@ def _int(x) -> str:
     return "n/a" if x is None or not np.isfinite(float(x)) else f"{int(x):,}"
 
 
+def _known_mean(values) -> str:
+    """Mean of the known values as an integer; "unknown" when none is known, "(k of n known)" when some are not."""
+    vals = [None if v is None or (isinstance(v, float) and not np.isfinite(v)) else v for v in values]
+    known = [float(v) for v in vals if v is not None]
+    if not known:
+        return "unknown"
+    text = f"{int(np.mean(known)):,}"
+    return text if len(known) == len(vals) else f"{text} ({len(known)} of {len(vals)} known)"
+
+
 def _finals(ev, budget: str):
     return ev[(ev["budget"] == budget) & ev["final"]]
 
 
-def summary_table(ev, runs, budget: str) -> str:
-    """Final metrics (mean ± 95% CI over seeds) with training and evaluation steps and steps/s."""
-    g = _finals(ev, budget)
-    lines = [f"#### Budget `{budget}` (final evaluation of each run; mean ± 95% t interval over seeds)", "",
-             "| env | algorithm | seeds | train steps | own eval steps | train min | steps/s | "
-             + " | ".join(TABLE_METRICS) + " |", "|---|---|---|---|---|---|---|" + "---|" * len(TABLE_METRICS)]
-    for (env, lab, proto), rows in g.groupby(["env", "label", "protocol"]):
+def _rules_at(rules, budget: str):
+    return rules[rules["budget"] == budget]
+
+
+def summary_table(rules, runs, budget: str) -> str:
+    """Metrics under each archive rule (:mod:`benchmarks.archive`; mean ± 95% CI over seeds) with training and
+    evaluation steps and steps/s."""
+    g = _rules_at(rules, budget)
+    lines = [f"#### Budget `{budget}` (each run's front under archive rule (a) final policies and (b) every kept "
+             "policy; mean ± 95% t interval over seeds)", "",
+             "| env | algorithm | archive rule | seeds | train steps | own eval steps | train min | steps/s | "
+             + " | ".join(TABLE_METRICS) + " |", "|---|---|---|---|---|---|---|---|" + "---|" * len(TABLE_METRICS)]
+    notes: dict[str, set] = {}
+    order = {r: i for i, r in enumerate(RULES)}
+    for (env, lab, proto, rule), rows in sorted(g.groupby(["env", "label", "protocol", "rule"]),
+                                                key=lambda kv: (*kv[0][:3], order[kv[0][3]])):
         r = runs[runs["run_id"].isin(rows["run_id"])]
-        steps, _, n = mean_ci(r["train_steps"])
-        evals = mean_ci(r["eval_steps"])[0]
         sps, sps_h, _ = mean_ci(r["steps_per_second"])
-        cells = [_fmt(*mean_ci(rows[m])[:2], DIGITS[m]) for m in TABLE_METRICS]
-        lines.append(f"| {env} | {curve_label(lab, proto)} | {n} | {_int(steps)} | {_int(evals)} | "
+        known = rows[rows["known"]]
+        if len(known):
+            cells = [_fmt(*mean_ci(known[m])[:2], DIGITS[m]) for m in TABLE_METRICS]
+            if len(known) < len(rows):
+                cells[0] += f" ({len(known)} of {len(rows)} known)"
+        else:
+            cells = ["unknown"] * len(TABLE_METRICS)
+        for note in rows[~rows["known"]]["note"]:
+            notes.setdefault(note, set()).add(curve_label(lab, proto))
+        lines.append(f"| {env} | {curve_label(lab, proto)} | {RULE_NAMES[rule]} | {len(rows)} | "
+                     f"{_known_mean(r['train_steps'])} | {_known_mean(r['eval_steps'])} | "
                      f"{mean_ci(r['train_seconds'] / 60.0)[0]:.1f} | {_fmt(sps, sps_h, 1)} | " + " | ".join(cells) + " |")
-    lines += ["", "train steps: real steps of the training envs; own eval steps: env steps of the algorithm's own "
-              "evaluations during training (not in the budget; the benchmark's evaluations are not counted for "
-              "anyone)."]
+    lines += ["", "(a) final policies: the final population (EMOS, the control, PGMORL, MORL/D) or the final conditioned "
+              "policy at the protocol's weights (CAPQL, GPI-LS); (b) every kept policy: the final archive and "
+              "population, or, for CAPQL and GPI-LS (no archive), the front of the union of every point of their "
+              "conditioned policy the benchmark evaluated during the run. train steps: real steps of the training "
+              "envs; own eval steps: env steps of the algorithm's own evaluations during training (not in the "
+              "budget; the benchmark's evaluations are not counted for anyone); unknown: not in the record."]
+    lines += [f"unknown under a rule for {', '.join(sorted(labs))}: {note}." for note, labs in sorted(notes.items())]
     return "\n".join(lines) + "\n"
 
 
@@ -79,55 +110,97 @@ def _fmt_paired(p, digits: int) -> tuple[str, str]:
     return est, ("n/a (1 seed)" if p.n < 2 else ci.replace("inf", "∞"))
 
 
-def paired_table(ev, budget: str, focus_algos: tuple = ("emos",)) -> str:
+def _p(x: float) -> str:
+    return "n/a" if not np.isfinite(x) else ("<0.0001" if x < 1e-4 else f"{x:.4f}")
+
+
+def paired_table(rules, budget: str, focus_algos: tuple = ("emos",), family: Family | None = None) -> str:
     """Per-seed paired comparisons (same env, same seed) of every focus algorithm (label of an ``algo`` in
-    ``focus_algos``) against every other algorithm on the benchmark's protocol (raw-obs rows excluded)."""
-    g = _finals(ev, budget)
-    g = g[g["protocol"] != "raw-obs"]
+    ``focus_algos``) against every other algorithm on the benchmark's protocol (raw-obs rows excluded), under
+    both archive rules; rows of ``family`` (the primary comparisons) carry their Holm-corrected verdict, every
+    other row is exploratory."""
+    g = _rules_at(rules, budget)
+    g = g[g["protocol"] != NO_POPULATION]
+    family = family if family is not None else build_family(rules)
     lines = [f"#### Budget `{budget}`: paired comparisons (same env and seed)", "",
              "HV: ratio of means A/B with Fieller's 95% interval; EUM, cardinality, sparsity, IGD: mean "
              "per-seed difference A - B with its 95% t interval (never a ratio: these can be near or below 0). "
-             "'not established' where the interval contains 1 (ratio) or 0 (difference). Higher is better "
-             "for HV, EUM, cardinality; lower for sparsity and IGD.", "",
-             "| env | metric | A | B | seeds | A per seed | B per seed | A vs B | 95% interval | verdict |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "'not established' where the interval contains 1 (ratio) or 0 (difference); '(weak)' where the "
+             "interval bound nearest no effect is within 2% of it (of 1, or of B's mean). p: paired t-test on the "
+             "per-seed differences. Higher is better for HV, EUM, cardinality; lower for sparsity and IGD. "
+             "family: 'primary' rows belong to the Holm-corrected family (section 'Primary comparisons'), with "
+             "their verdict after the correction; 'exploratory' rows are uncorrected.", "",
+             "| env | archive rule | metric | A | B | seeds | A per seed | B per seed | A vs B | 95% interval | verdict | "
+             "p | family |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for env, ge in g.groupby("env"):
         labels = sorted(ge["label"].unique())
         focus = [lab for lab in labels if set(ge[ge["label"] == lab]["algo"]) & set(focus_algos)]
-        for a in focus:
-            for b in [lab for lab in labels if lab != a]:
-                pa = ge[ge["label"] == a].set_index("seed")
-                pb = ge[ge["label"] == b].set_index("seed")
-                seeds = sorted(set(pa.index) & set(pb.index))
-                if not seeds:
-                    continue
-                for m in PAIRED_METRICS:
-                    va, vb = pa.loc[seeds, m].to_numpy(float), pb.loc[seeds, m].to_numpy(float)
-                    p = compare(m, va, vb)
-                    est, ci = _fmt_paired(p, DIGITS[m])
-                    d = DIGITS[m]
-                    lines.append(f"| {env} | {m} | {a} | {b} | {','.join(map(str, seeds))} | "
-                                 f"{'; '.join(f'{x:,.{d}f}' for x in va)} | {'; '.join(f'{x:,.{d}f}' for x in vb)} | "
-                                 f"{est} | {ci} | {p.verdict.replace('A', a, 1).replace('B', b, 1)} |")
+        for rule in RULES:
+            for a in focus:
+                for b in [lab for lab in labels if lab != a]:
+                    for m in PAIRED_METRICS:
+                        va, vb = (seed_values(ge, rule, budget, env, lab, m) for lab in (a, b))
+                        seeds, p = paired_on_seeds(va, vb, m)
+                        if p is None:
+                            if m == PAIRED_METRICS[0] and (set(ge[ge["label"] == a]["seed"])
+                                                           & set(ge[ge["label"] == b]["seed"])):
+                                lines.append(f"| {env} | {RULE_NAMES[rule]} | {m} | {a} | {b} | none | unknown | "
+                                             "unknown | n/a | n/a | not tested (this rule's front not recorded) | "
+                                             "n/a | " + ("primary" if family.get(rule, budget, env, a, b) else
+                                                         "exploratory") + " |")
+                            continue
+                        lines.append(_paired_line(env, rule, m, a, b, seeds, va, vb, p,
+                                                  family.get(rule, budget, env, a, b) if m == PRIMARY_METRIC
+                                                  else None, family))
     return "\n".join(lines) + "\n"
 
 
-def runs_table(ev, runs, budget: str) -> str:
-    """One row per run (final evaluation), so per-seed differences and the machine's load stay visible."""
+def _paired_line(env, rule, m, a, b, seeds, va, vb, p, entry, family) -> str:
+    est, ci = _fmt_paired(p, DIGITS[m])
+    d = DIGITS[m]
+    verdict = p.verdict.replace("A", a, 1).replace("B", b, 1) + (" (weak)" if p.weak else "")
+    if entry is None:
+        fam = "exploratory"
+    else:
+        after = family.verdict(entry).replace("A", a, 1).replace("B", b, 1)
+        fam = f"primary: Holm p {_p(entry['adjusted'])}, {after}" + (" (weak)" if p.weak and entry["rejected"] else "")
+    return (f"| {env} | {RULE_NAMES[rule]} | {m} | {a} | {b} | {','.join(map(str, seeds))} | "
+            f"{'; '.join(f'{va[s]:,.{d}f}' for s in seeds)} | {'; '.join(f'{vb[s]:,.{d}f}' for s in seeds)} | "
+            f"{est} | {ci} | {verdict} | {_p(p.p)} | {fam} |")
+
+
+def _rule_cell(rules, run_id: str, protocol: str, rule: str, metric: str, digits: int) -> str:
+    if rules is None:
+        return "n/a"
+    g = rules[(rules["run_id"] == run_id) & (rules["protocol"] == protocol) & (rules["rule"] == rule)]
+    if not len(g) or not bool(g["known"].iloc[0]):
+        return "unknown"
+    return f"{float(g[metric].iloc[0]):,.{digits}f}"
+
+
+def runs_table(ev, runs, budget: str, rules=None) -> str:
+    """One row per run (final evaluation), so per-seed differences and the machine's load stay visible; HV and
+    EUM under both archive rules (``rules``: :func:`benchmarks.archive.rule_table`)."""
     cols = ["run_id", "steps_per_second", "train_seconds", "peak_rss_mb", "load_1min_mean", "train_steps", "eval_steps",
             "commit", "dirty", "ended_before_budget"]
     finals = _finals(ev, budget).drop(columns=["train_steps", "eval_steps", "train_seconds"], errors="ignore")
     g = finals.merge(runs[cols], on="run_id")
     lines = [f"#### Budget `{budget}`: every run", "",
              "| env | algorithm | seed | train steps | own eval steps | train min | steps/s | load (1 min) | "
-             "peak RSS MB | hypervolume | eum | cardinality | commit |", "|---" * 13 + "|"]
+             "peak RSS MB | HV (a) final | HV (b) kept | EUM (a) final | EUM (b) kept | cardinality | commit |",
+             "|---" * 15 + "|"]
     for _, r in g.sort_values(["env", "label", "protocol", "seed"]).iterrows():
-        commit = (str(r["commit"])[:10] if r["commit"] else "?") + ("+dirty" if r["dirty"] is True else "")
+        commit = (str(r["commit"])[:10] if r["commit"] else "unknown") + ("+dirty" if r["dirty"] is True else "")
         short = " (step total)" if bool(r["ended_before_budget"]) else ""
-        lines.append(f"| {r['env']} | {curve_label(r['label'], r['protocol'])} | {r['seed']} | {_int(r['train_steps'])} | "
-                     f"{_int(r['eval_steps'])} | {r['train_seconds'] / 60:.1f}{short} | {r['steps_per_second']:.1f} | "
-                     f"{r['load_1min_mean']:.1f} | {r['peak_rss_mb']:.0f} | {r['hypervolume']:,.0f} | {r['eum']:.1f} | "
+        steps = [_int(r[k]) if r[k] is not None and np.isfinite(float(r[k])) else "unknown"
+                 for k in ("train_steps", "eval_steps")]
+        cells = [_rule_cell(rules, r["run_id"], r["protocol"], rule, m, d)
+                 for m, d in (("hypervolume", 0), ("eum", 1)) for rule in ("final", "kept")]
+        lines.append(f"| {r['env']} | {curve_label(r['label'], r['protocol'])} | {r['seed']} | {steps[0]} | "
+                     f"{steps[1]} | {r['train_seconds'] / 60:.1f}{short} | {r['steps_per_second']:.1f} | "
+                     f"{r['load_1min_mean']:.1f} | {r['peak_rss_mb']:.0f} | " + " | ".join(cells) + " | "
                      f"{r['cardinality']} | {commit} |")
+    lines += ["", "cardinality: of the final evaluation as recorded; unknown: not in the record."]
     if g["ended_before_budget"].astype(bool).any():
         lines += ["", "(step total): a wall-clock run whose training ended before its minutes, at the step total "
                   "its adapter estimated (minutes x 60 x nominal_steps_per_second); it did not use its whole budget."]

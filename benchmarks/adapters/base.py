@@ -89,6 +89,12 @@ class Adapter:
         ``final=False`` at intermediate evaluation points."""
         raise NotImplementedError
 
+    def current_policies(self, protocol: str) -> int | None:
+        """How many of the trailing candidates of ``protocol`` are the algorithm's current policies (its
+        population; their front is archive rule (a), :mod:`benchmarks.archive`); None when they cannot be told
+        apart from the rest (or every candidate is the current policy, as for a conditioned policy)."""
+        return None
+
     def summary(self) -> dict:
         """Algorithm-specific facts about the finished run, stored in its record (plain values)."""
         return {}

@@ -65,6 +65,10 @@ class EMOSAdapter(Adapter):
         stats = [p.obs_stats for p in a.archive.individuals] + self.member_stats()
         return {"frozen-obs": (network_policies(nets, stats), len(nets))}
 
+    def current_policies(self, protocol: str) -> int | None:
+        """The current population: the last ``len(agents)`` candidates."""
+        return len(self.agent.agents)
+
     def member_stats(self) -> list:
         """Frozen training statistics of every current member (its own, or the shared ones of preset "thesis")."""
         return [self.agent.member_obs_stats(i) for i in range(len(self.agent.agents))]

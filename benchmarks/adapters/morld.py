@@ -49,3 +49,7 @@ class MORLDAdapter(HookedTrainingAdapter):
         a = self.agent
         actors = [p.wrapped.actor for p in a.archive.individuals] + [p.wrapped.actor for p in a.population]
         return {"policies": (sac_policies(actors), len(actors))}
+
+    def current_policies(self, protocol: str) -> int | None:
+        """The current population: the last ``len(population)`` candidates."""
+        return len(self.agent.population)

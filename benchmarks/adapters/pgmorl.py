@@ -166,6 +166,10 @@ class PGMORLAdapter(Adapter):
             out["raw-obs"] = np.array(a.archive.evaluations, dtype=np.float64).reshape(-1, self.env.reward_dim)
         return out
 
+    def current_policies(self, protocol: str) -> int | None:
+        """The current agents (the last ``pop_size`` frozen-obs candidates); none among the raw-obs points."""
+        return len(self.agent.agents) if protocol == "frozen-obs" else None
+
 
 @register("pgmorl-frozen", "PGMORL-frozen")
 class FrozenPGMORLAdapter(PGMORLAdapter):

@@ -1,0 +1,86 @@
+"""The results store's manifest, ``benchmarks/experiments.toml``: which record folders make which experiment.
+
+``python -m benchmarks report NAME`` and ``python -m benchmarks ablation NAME`` resolve ``NAME`` through it
+(folder lists keep working). Each ``[experiments.NAME]`` has ``description``, ``folders`` (record folders,
+relative to the repository root; a run in several: the last folder's) and optionally ``report`` (the
+default ``--out`` of ``report``), ``ablation`` / ``figures`` (the defaults of ``ablation``) and ``headline``
+(the headline budget of the primary comparisons, :mod:`benchmarks.family`).
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+MANIFEST = Path(__file__).resolve().parent / "experiments.toml"
+KEYS = {"description", "folders", "report", "ablation", "figures", "headline"}
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """One manifest entry (paths as written in the manifest, relative to the repository root)."""
+
+    name: str
+    description: str
+    folders: tuple[str, ...]
+    report: str | None = None
+    ablation: str | None = None
+    figures: str | None = None
+    headline: str | None = None
+
+    def paths(self) -> list[Path]:
+        """The record folders: as written when run from the repository root, else under it."""
+        return [_path(f) for f in self.folders]
+
+    def check_records(self) -> None:
+        """``ValueError`` naming the experiment and the folders when some have no records (yet)."""
+        absent = [str(p) for p in self.paths() if not (p / "runs").is_dir() or not any((p / "runs").glob("*.json"))]
+        if absent:
+            raise ValueError(f"experiment {self.name} has no records in {', '.join(absent)} (benchmarks/"
+                             f"experiments.toml): nothing to report yet; run its grid with --out into that folder")
+
+
+def _path(p: str | None) -> Path | None:
+    if p is None:
+        return None
+    return Path(p) if Path.cwd().resolve() == ROOT else ROOT / p
+
+
+def load_manifest(path: str | Path | None = None) -> dict[str, Experiment]:
+    """Every experiment of the manifest, by name; ``ValueError`` naming the entry and key on a bad one."""
+    path = Path(path) if path is not None else MANIFEST
+    data = tomllib.loads(path.read_text()).get("experiments", {})
+    out = {}
+    for name, entry in data.items():
+        unknown = sorted(set(entry) - KEYS)
+        if unknown:
+            raise ValueError(f"{path}: experiment {name} has unknown key(s) {unknown}; allowed: {sorted(KEYS)}")
+        folders = entry.get("folders")
+        if not folders or not all(isinstance(f, str) for f in folders):
+            raise ValueError(f"{path}: experiment {name} needs folders = [\"benchmarks/results-...\", ...]")
+        out[name] = Experiment(name, entry.get("description", ""), tuple(folders), entry.get("report"),
+                               entry.get("ablation"), entry.get("figures"), entry.get("headline"))
+    return out
+
+
+def resolve(args: list[str], manifest: str | Path | None = None) -> tuple[list[Path], Experiment | None]:
+    """Record folders of ``args``: one experiment name of the manifest, or folders (kept as given).
+
+    ``ValueError`` when a single argument is neither a folder nor an experiment (naming the experiments), or
+    when the experiment has no records yet."""
+    if len(args) == 1 and not Path(args[0]).is_dir():
+        experiments = load_manifest(manifest)
+        if args[0] not in experiments:
+            raise ValueError(f"{args[0]} is neither a results folder nor an experiment of benchmarks/experiments.toml "
+                             f"(experiments: {', '.join(sorted(experiments))})")
+        exp = experiments[args[0]]
+        exp.check_records()
+        return exp.paths(), exp
+    return [Path(a) for a in args], None
+
+
+def default_out(exp: Experiment | None, key: str) -> Path | None:
+    """The experiment's default output path for ``key`` ("report", "ablation" or "figures"), or None."""
+    return _path(getattr(exp, key)) if exp is not None else None
