@@ -190,7 +190,8 @@ def runs_table(ev, runs, budget: str, rules=None) -> str:
              "peak RSS MB | HV (a) final | HV (b) kept | EUM (a) final | EUM (b) kept | cardinality | commit |",
              "|---" * 15 + "|"]
     for _, r in g.sort_values(["env", "label", "protocol", "seed"]).iterrows():
-        commit = (str(r["commit"])[:10] if r["commit"] else "unknown") + ("+dirty" if r["dirty"] is True else "")
+        commit = (r["commit"][:10] if isinstance(r["commit"], str) and r["commit"] else "unknown") \
+            + ("+dirty" if r["dirty"] is True else "")
         short = " (step total)" if bool(r["ended_before_budget"]) else ""
         steps = [_int(r[k]) if r[k] is not None and np.isfinite(float(r[k])) else "unknown"
                  for k in ("train_steps", "eval_steps")]

@@ -144,3 +144,25 @@ def test_three_objective_env():
     assert tuple(rec["task"]["env"]["ref_point"]) == (-100.0, -100.0, -100.0)
     assert all(len(p) == 3 for e in rec["evaluations"] for p in e["front"])
     assert rec["final"]["conditioned"]["hypervolume"] > 0
+
+
+@pytest.mark.slow
+def test_the_final_evaluation_records_the_final_populations_front():
+    """Archive rule (a) of an archive algorithm: the front of its current policies among the evaluated candidates."""
+    from benchmarks.archive import rule_entries
+    from benchmarks.protocol import front_metrics
+
+    rec = run_one(task("emos"))
+    assert rec["status"] == "finished", rec.get("traceback")
+    final = [e for e in rec["evaluations"] if e["final"]][-1]
+    pop = final["population"]
+    size = len(rec["algo_summary"]["population"])  # the members EMOS evaluated last
+    assert pop["num_policies"] == size and final["num_candidates"] >= size
+    env = rec["task"]["env"]
+    assert pop["hypervolume"] == pytest.approx(front_metrics(pop["front"], env["ref_point"],
+                                                             env["num_eum_weights"])["hypervolume"])
+    assert pop["hypervolume"] <= final["hypervolume"] + 1e-9  # a subset of the candidates
+    by_rule = {e["rule"]: e for e in rule_entries(rec)}
+    assert by_rule["final"]["hypervolume"] == pop["hypervolume"] and by_rule["kept"]["hypervolume"] == final["hypervolume"]
+    capql = run_one(task("capql"))
+    assert all("population" not in e for e in capql["evaluations"])  # its final policy is the whole final row
