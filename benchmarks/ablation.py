@@ -50,7 +50,7 @@ def _run_rows(records: list[dict]) -> list[dict]:
                      "range": s.get("population_range"), "dominated": s.get("children_dominated_share"),
                      # records before child_acceptance existed kept every child
                      "kept": s.get("children_accepted_share", 1.0 if s.get("children") else None),
-                     "children": s.get("children"), "train_steps": r.get("train_steps", r.get("global_step")),
+                     "children": s.get("children"), "train_steps": r.get("train_steps"),
                      "eval_steps": r.get("eval_steps", s.get("eval_steps")), "sps": r.get("steps_per_second"),
                      "train_seconds": r.get("train_seconds"), "code": (r.get("code") or {}).get("tag"),
                      "total_curve": _total_curve(r), "versions": r.get("versions") or {}})
@@ -125,7 +125,7 @@ def paired(values: dict[int, float], control: dict[int, float], metric: str) -> 
     p = compare(metric, [values[s] for s in seeds], [control[s] for s in seeds])
     op = "/" if p.kind == "ratio" else "-"
     per = ", ".join(f"s{s}: {values[s]:.1f} {op} {control[s]:.1f}" for s in seeds)
-    verdict = {"A higher": "higher", "B higher": "lower"}.get(p.verdict, p.verdict)
+    verdict = {"A higher": "higher", "B higher": "lower"}.get(p.verdict, p.verdict) + (" (weak)" if p.weak else "")
     interval = f" [{p.low:.2f}, {p.high:.2f}]" if np.isfinite(p.low) and np.isfinite(p.high) else " [unbounded]"
     return f"{p.estimate:.2f}{interval} {verdict} (n={p.n}; {per})"
 
@@ -191,6 +191,40 @@ def _paired_row(label: str, rows: list[dict], base: dict[int, dict], name: str |
     return f"| {name or label}{note} | {hv} | {eum} | {pop} | {total} |"
 
 
+def primary_section(rows: list[dict]) -> str:
+    """The page's family of primary comparisons (:mod:`benchmarks.family`): the default EMOS against the control,
+    hypervolume per env (each run's final front as recorded: archive rule (b) every kept policy), Holm-corrected
+    over the envs; every other pairing of the page is exploratory."""
+    from benchmarks.family import ALPHA, EMOS_LABEL
+    from benchmarks.stats import holm
+
+    tests = []
+    for env in sorted({r["env"] for r in rows}):
+        a, b = ({r["seed"]: r["hv"] for r in rows if r["env"] == env and r["label"] == lab} for lab in (EMOS_LABEL, CONTROL))
+        seeds = sorted(set(a) & set(b))
+        if seeds:
+            tests.append((env, seeds, compare("hypervolume", [a[s] for s in seeds], [b[s] for s in seeds])))
+    if not tests:
+        return (f"No primary comparison on this page ({EMOS_LABEL} and {CONTROL} share no env and seed): every "
+                "pairing below is exploratory (no correction for multiple comparisons).")
+    adjusted, rejected = holm([p.p for _, _, p in tests], ALPHA)
+    out = [f"Primary comparisons: {EMOS_LABEL} against {CONTROL}, hypervolume (final front as recorded: archive and "
+           f"population) per env, Holm-corrected over these {len(tests)} (alpha {ALPHA}; p: paired t-test on the "
+           "per-seed differences; established when Holm rejects and Fieller's interval agrees; 'weak': the bound "
+           "nearest 1 within 2% of 1). **Every other pairing on this page is exploratory** (uncorrected).", "",
+           "| env | seeds | HV ratio | 95% interval | p | Holm p | verdict |", "|---|---|---|---|---|---|---|"]
+    for (env, seeds, p), adj, rej in zip(tests, adjusted, rejected):
+        verdict = p.verdict if rej else "not established"
+        verdict = {"A higher": "EMOS higher", "B higher": f"{CONTROL} higher"}.get(verdict, verdict)
+        weak = " (weak)" if rej and p.weak else ""
+        interval = f"[{p.low:.2f}, {p.high:.2f}]" if np.isfinite(p.low) and np.isfinite(p.high) else "[unbounded]"
+        pv = "n/a" if not np.isfinite(p.p) else f"{p.p:.4f}"
+        av = "n/a" if not np.isfinite(adj) else f"{adj:.4f}"
+        out.append(f"| {env} | {', '.join(map(str, seeds))} | {p.estimate:.2f} | {interval} | {pv} | {av} | "
+                   f"{verdict}{weak} |")
+    return "\n".join(out)
+
+
 def build_ablation(dirs: str | Path | list, out: str | Path, figures: str | Path | None = None,
                    thesis_dir: str | Path | None = None, order: list[str] | None = None) -> Path:
     """Write the ablation tables (markdown, to ``out``) and curve figures (PNG, to ``figures``) of results folders."""
@@ -202,7 +236,7 @@ def build_ablation(dirs: str | Path | list, out: str | Path, figures: str | Path
     rows = _run_rows(records)
     order = order or ["EMOS", "EMOS[thesis]", CONTROL]
     env_cfg = load_toml("envs").get("envs", {})
-    parts = [versions_note(records).rstrip()]
+    parts = [versions_note(records).rstrip(), primary_section(rows)]
     for env in sorted({r["env"] for r in rows}):
         budgets = sorted(set(ev[ev["env"] == env]["budget"]))
         figs = []

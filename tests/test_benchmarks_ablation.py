@@ -115,3 +115,24 @@ def test_a_pairing_across_library_versions_is_marked():
     assert "| EMOS (versions differ: mujoco 4.1.0 / 4.0.1) |" in with_control  # seed 1's control: older simulator
     assert "| EMOS | " in md.split("Paired with EMOS[thesis] on the same seeds")[1]  # same versions: no mark
     assert "torch" not in md and "wandb" not in md  # equal, or not a package that changes the numbers
+
+
+def test_the_page_states_its_primary_family_with_holm_and_marks_weak_verdicts():
+    from benchmarks.ablation import primary_section
+    from benchmarks.stats import holm
+
+    rows = ([_run("EMOS", s, hv) for s, hv in enumerate((101.5, 103.4, 99.6))]
+            + [_run("MOPPO-indep", s, hv) for s, hv in enumerate((100.0, 102.0, 98.0))]
+            + [_run("EMOS[thesis]", s, 200.0) for s in range(3)])
+    other = [dict(r, env="f", hv=r["hv"] * (1.0 if r["label"] != "EMOS" else 1.3 + 0.1 * r["seed"])) for r in rows]
+    md = primary_section(rows + other)
+    p_e = compare("hypervolume", [101.5, 103.4, 99.6], [100.0, 102.0, 98.0])
+    p_f = compare("hypervolume", [131.95, 144.76, 149.4], [100.0, 102.0, 98.0])
+    adjusted, rejected = holm([p_e.p, p_f.p])
+    line_e = next(line for line in md.splitlines() if line.startswith("| e |"))
+    assert f"| {p_e.p:.4f} | {adjusted[0]:.4f} |" in line_e
+    assert line_e.endswith("EMOS higher (weak) |") == (rejected[0] and p_e.weak)
+    assert p_e.weak and rejected[0]  # lower bound 1.012, Holm p about 0.003
+    assert "Holm-corrected over these 2" in md and "**Every other pairing on this page is exploratory**" in md
+    assert "EMOS[thesis]" not in md  # only the default against the control
+    assert "(weak)" in paired({0: 101.5, 1: 103.4, 2: 99.6}, {0: 100.0, 1: 102.0, 2: 98.0}, "hypervolume")
