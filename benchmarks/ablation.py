@@ -191,31 +191,34 @@ def _paired_row(label: str, rows: list[dict], base: dict[int, dict], name: str |
     return f"| {name or label}{note} | {hv} | {eum} | {pop} | {total} |"
 
 
-def primary_section(rows: list[dict]) -> str:
+def primary_section(rows: list[dict], emos: str | None = None, control: str | None = None) -> str:
     """The page's family of primary comparisons (:mod:`benchmarks.family`): the default EMOS against the control,
     hypervolume per env (each run's final front as recorded: archive rule (b) every kept policy), Holm-corrected
-    over the envs; every other pairing of the page is exploratory."""
+    over the envs; every other pairing of the page is exploratory. ``emos`` / ``control``: the labels of the
+    default configuration of these runs and of its control (default ``EMOS`` / ``MOPPO-indep``)."""
     from benchmarks.family import ALPHA, EMOS_LABEL
     from benchmarks.stats import holm
 
+    emos, control = emos or EMOS_LABEL, control or CONTROL
+
     tests = []
     for env in sorted({r["env"] for r in rows}):
-        a, b = ({r["seed"]: r["hv"] for r in rows if r["env"] == env and r["label"] == lab} for lab in (EMOS_LABEL, CONTROL))
+        a, b = ({r["seed"]: r["hv"] for r in rows if r["env"] == env and r["label"] == lab} for lab in (emos, control))
         seeds = sorted(set(a) & set(b))
         if seeds:
             tests.append((env, seeds, compare("hypervolume", [a[s] for s in seeds], [b[s] for s in seeds])))
     if not tests:
-        return (f"No primary comparison on this page ({EMOS_LABEL} and {CONTROL} share no env and seed): every "
+        return (f"No primary comparison on this page ({emos} and {control} share no env and seed): every "
                 "pairing below is exploratory (no correction for multiple comparisons).")
     adjusted, rejected = holm([p.p for _, _, p in tests], ALPHA)
-    out = [f"Primary comparisons: {EMOS_LABEL} against {CONTROL}, hypervolume (final front as recorded: archive and "
+    out = [f"Primary comparisons: {emos} against {control}, hypervolume (final front as recorded: archive and "
            f"population) per env, Holm-corrected over these {len(tests)} (alpha {ALPHA}; p: paired t-test on the "
            "per-seed differences; established when Holm rejects and Fieller's interval agrees; 'weak': the bound "
            "nearest 1 within 2% of 1). **Every other pairing on this page is exploratory** (uncorrected).", "",
            "| env | seeds | HV ratio | 95% interval | p | Holm p | verdict |", "|---|---|---|---|---|---|---|"]
     for (env, seeds, p), adj, rej in zip(tests, adjusted, rejected):
         verdict = p.verdict if rej else "not established"
-        verdict = {"A higher": "EMOS higher", "B higher": f"{CONTROL} higher"}.get(verdict, verdict)
+        verdict = {"A higher": f"{emos} higher", "B higher": f"{control} higher"}.get(verdict, verdict)
         weak = " (weak)" if rej and p.weak else ""
         interval = f"[{p.low:.2f}, {p.high:.2f}]" if np.isfinite(p.low) and np.isfinite(p.high) else "[unbounded]"
         pv = "n/a" if not np.isfinite(p.p) else f"{p.p:.4f}"
@@ -226,7 +229,8 @@ def primary_section(rows: list[dict]) -> str:
 
 
 def build_ablation(dirs: str | Path | list, out: str | Path, figures: str | Path | None = None,
-                   thesis_dir: str | Path | None = None, order: list[str] | None = None) -> Path:
+                   thesis_dir: str | Path | None = None, order: list[str] | None = None, emos: str | None = None,
+                   control: str | None = None) -> Path:
     """Write the ablation tables (markdown, to ``out``) and curve figures (PNG, to ``figures``) of results folders."""
     dirs = [dirs] if isinstance(dirs, (str, Path)) else list(dirs)
     out = Path(out)
@@ -236,7 +240,7 @@ def build_ablation(dirs: str | Path | list, out: str | Path, figures: str | Path
     rows = _run_rows(records)
     order = order or ["EMOS", "EMOS[thesis]", CONTROL]
     env_cfg = load_toml("envs").get("envs", {})
-    parts = [versions_note(records).rstrip(), primary_section(rows)]
+    parts = [versions_note(records).rstrip(), primary_section(rows, emos, control)]
     for env in sorted({r["env"] for r in rows}):
         budgets = sorted(set(ev[ev["env"] == env]["budget"]))
         figs = []

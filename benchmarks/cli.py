@@ -182,7 +182,8 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     dirs, exp = resolve(args.dir)
     out = build_report(dirs, args.out or default_out(exp, "report"), args.thesis_curves, args.igd_reference,
-                       args.headline or (exp.headline if exp else None), exp.name if exp else None)
+                       args.headline or (exp.headline if exp else None), exp.name if exp else None,
+                       exp.emos if exp else None, exp.control if exp else None)
     logger.info("report written to %s", out)
     return 0
 
@@ -209,7 +210,8 @@ def cmd_ablation(args: argparse.Namespace) -> int:
     if out is None:
         raise ValueError("ablation needs --out FILE (the experiment names no ablation file)" if exp else
                          "ablation of results folders needs --out FILE")
-    out = build_ablation(dirs, out, args.figures or default_out(exp, "figures"), args.thesis_curves)
+    out = build_ablation(dirs, out, args.figures or default_out(exp, "figures"), args.thesis_curves,
+                         emos=exp.emos if exp else None, control=exp.control if exp else None)
     logger.info("ablation tables written to %s", out)
     return 0
 

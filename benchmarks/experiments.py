@@ -4,7 +4,8 @@
 (folder lists keep working). Each ``[experiments.NAME]`` has ``description``, ``folders`` (record folders,
 relative to the repository root; a run in several: the last folder's) and optionally ``report`` (the
 default ``--out`` of ``report``), ``ablation`` / ``figures`` (the defaults of ``ablation``) and ``headline``
-(the headline budget of the primary comparisons, :mod:`benchmarks.family`).
+(the headline budget of the primary comparisons, :mod:`benchmarks.family`), ``emos`` / ``control`` (the labels
+of the default EMOS configuration of those runs and of its control, when not ``EMOS`` / ``MOPPO-indep``).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 MANIFEST = Path(__file__).resolve().parent / "experiments.toml"
-KEYS = {"description", "folders", "report", "ablation", "figures", "headline"}
+KEYS = {"description", "folders", "report", "ablation", "figures", "headline", "emos", "control"}
 
 
 @dataclass(frozen=True)
@@ -29,6 +30,8 @@ class Experiment:
     ablation: str | None = None
     figures: str | None = None
     headline: str | None = None
+    emos: str | None = None
+    control: str | None = None
 
     def paths(self) -> list[Path]:
         """The record folders: as written when run from the repository root, else under it."""
@@ -61,7 +64,8 @@ def load_manifest(path: str | Path | None = None) -> dict[str, Experiment]:
         if not folders or not all(isinstance(f, str) for f in folders):
             raise ValueError(f"{path}: experiment {name} needs folders = [\"benchmarks/results-...\", ...]")
         out[name] = Experiment(name, entry.get("description", ""), tuple(folders), entry.get("report"),
-                               entry.get("ablation"), entry.get("figures"), entry.get("headline"))
+                               entry.get("ablation"), entry.get("figures"), entry.get("headline"), entry.get("emos"),
+                               entry.get("control"))
     return out
 
 
@@ -73,8 +77,8 @@ def resolve(args: list[str], manifest: str | Path | None = None) -> tuple[list[P
     if len(args) == 1 and not Path(args[0]).is_dir():
         experiments = load_manifest(manifest)
         if args[0] not in experiments:
-            raise ValueError(f"{args[0]} is neither a results folder nor an experiment of benchmarks/experiments.toml "
-                             f"(experiments: {', '.join(sorted(experiments))})")
+            raise ValueError(f"{args[0]} is not a results folder (no such folder) nor an experiment of "
+                             f"benchmarks/experiments.toml (experiments: {', '.join(sorted(experiments))})")
         exp = experiments[args[0]]
         exp.check_records()
         return exp.paths(), exp

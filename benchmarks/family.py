@@ -35,11 +35,11 @@ def budget_key(budget: str) -> tuple:
     return (m.group(1) == "steps", float(m.group(2))) if m else (False, 0.0)
 
 
-def headline_budget(rules, given: str | None = None) -> str | None:
+def headline_budget(rules, given: str | None = None, emos: str = EMOS_LABEL) -> str | None:
     """``given``, else the largest budget (:func:`budget_key`) at which EMOS has runs; None without EMOS."""
     if given:
         return given
-    budgets = rules[rules["label"] == EMOS_LABEL]["budget"].unique()
+    budgets = rules[rules["label"] == emos]["budget"].unique()
     return max(budgets, key=budget_key) if len(budgets) else None
 
 
@@ -64,6 +64,8 @@ class Family:
 
     headline: str | None
     entries: dict[tuple, dict] = field(default_factory=dict)
+    emos: str = EMOS_LABEL
+    control: str = CONTROL_LABEL
 
     def get(self, rule: str, budget: str, env: str, a: str, b: str) -> dict | None:
         """The entry of a primary comparison, None for an exploratory one."""
@@ -77,25 +79,27 @@ class Family:
         return p.verdict
 
 
-def primary_pairs(rules, headline: str | None) -> list[tuple]:
-    """Keys (rule, budget, env, A, B) of the family present in ``rules``."""
+def primary_pairs(rules, headline: str | None, emos: str = EMOS_LABEL, control: str = CONTROL_LABEL) -> list[tuple]:
+    """Keys (rule, budget, env, A, B) of the family present in ``rules`` (``emos``: the label of the default EMOS
+    configuration of these runs, ``control``: its control's)."""
     keys = []
     shown = rules[rules["protocol"] != NO_POPULATION]
     for (budget, env), g in shown.groupby(["budget", "env"]):
         labels = set(g["label"])
-        if EMOS_LABEL not in labels:
+        if emos not in labels:
             continue
-        others = [CONTROL_LABEL] if CONTROL_LABEL in labels else []
+        others = [control] if control in labels else []
         if budget == headline:
             others += sorted(set(g[g["algo"].isin(BASELINE_ALGOS)]["label"]))
-        keys += [(rule, budget, env, EMOS_LABEL, b) for rule in RULES for b in others]
+        keys += [(rule, budget, env, emos, b) for rule in RULES for b in others]
     return keys
 
 
-def build_family(rules, headline: str | None = None) -> Family:
+def build_family(rules, headline: str | None = None, emos: str | None = None, control: str | None = None) -> Family:
     """The report's family (:func:`primary_pairs`) with p-values and Holm's correction over it."""
-    fam = Family(headline_budget(rules, headline))
-    keys = primary_pairs(rules, fam.headline)
+    emos, control = emos or EMOS_LABEL, control or CONTROL_LABEL
+    fam = Family(headline_budget(rules, headline, emos), emos=emos, control=control)
+    keys = primary_pairs(rules, fam.headline, emos, control)
     results = []
     for rule, budget, env, a, b in keys:
         va, vb = (seed_values(rules, rule, budget, env, lab, PRIMARY_METRIC) for lab in (a, b))
@@ -115,7 +119,8 @@ def family_section(fam: Family) -> str:
     """Markdown: the stated family, each comparison with its p, Holm-adjusted p and verdict."""
     tested = sum(1 for e in fam.entries.values() if e["paired"] is not None and np.isfinite(e["paired"].p))
     lines = ["## Primary comparisons (Holm-corrected family)", "",
-             f"The family: hypervolume of EMOS against its control ({CONTROL_LABEL}) per env and budget, and "
+             f"The family: hypervolume of EMOS (the default configuration of these runs: {fam.emos}) against its "
+             f"control ({fam.control}) per env and budget, and "
              f"against each baseline per env at the headline budget `{fam.headline}`, under both archive rules "
              f"(a) final policies and (b) every kept policy. {tested} of its {len(fam.entries)} comparisons have "
              "paired seeds and form the family of Holm's correction (alpha 0.05); p: paired t-test on the per-seed "

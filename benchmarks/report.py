@@ -295,13 +295,14 @@ def plot_best_fronts(ev, env: str, budget: str, path: Path) -> Path:
 
 def build_report(dirs: str | Path | list, out: str | Path | None = None, thesis_dir: str | Path | None = None,
                  igd_reference: str | Path | None = None, headline: str | None = None,
-                 experiment: str | None = None) -> Path:
+                 experiment: str | None = None, emos: str | None = None, control: str | None = None) -> Path:
     """Write ``report.md``, ``curves_*.png``, ``front_*.png``, ``evaluations_igd.csv`` and the IGD reference
     fronts ``igd_reference.json`` of one or several results folders (see :func:`_load`) into ``out``.
 
     Every table reports both archive rules (:mod:`benchmarks.archive`); the primary comparisons
     (:mod:`benchmarks.family`, headline budget ``headline`` or the largest EMOS ran at) are Holm-corrected.
-    ``experiment``: the manifest name the folders came from (named in the report)."""
+    ``experiment``: the manifest name the folders came from (named in the report); ``emos`` / ``control``: the
+    labels of the default EMOS configuration of these runs and of its control (default ``EMOS`` / ``MOPPO-indep``)."""
     dirs = [Path(d) for d in ([dirs] if isinstance(dirs, (str, Path)) else dirs)]
     for d in dirs:
         if not (d / "runs").is_dir():
@@ -317,7 +318,7 @@ def build_report(dirs: str | Path | list, out: str | Path | None = None, thesis_
     refs = igd_references(ev, given)
     ev = add_igd(ev, refs)
     rules = add_igd(rule_table(records), refs)
-    family = build_family(rules, headline)
+    family = build_family(rules, headline, emos, control)
     parts = ["# Benchmark report", "", (f"Experiment `{experiment}` (benchmarks/experiments.toml). " if experiment else "")
              + (f"Results folder: `{dir_}`" if dir_ is not None else "Results folders: " + ", ".join(f"`{d}`" for d in dirs)
              + " (a run in several: the last one's)") + f"; {len(records)} finished runs.", "",
@@ -334,7 +335,9 @@ def build_report(dirs: str | Path | list, out: str | Path | None = None, thesis_
         parts += [candidates_note(ev, budget), summary_table(rules, runs, budget),
                   paired_table(rules, budget, family=family), runs_table(ev, runs, budget, rules)]
     parts.insert(parts.index(versions_note(records)) + 1, family_section(family))
-    csv = ev.assign(front=[json.dumps(f) for f in ev["front"]]).to_csv(index=False)
+    csv = ev.assign(front=[json.dumps(f) for f in ev["front"]],
+                    **({"population": [json.dumps(p) if isinstance(p, dict) else "" for p in ev["population"]]}
+                       if "population" in ev else {})).to_csv(index=False)
     atomic_write_text(out / "evaluations_igd.csv", csv)
     atomic_write_text(out / "igd_reference.json", json.dumps({env: r["front"].tolist() for env, r in refs.items()}))
     atomic_write_text(out / "report.md", "\n".join(parts))

@@ -141,3 +141,18 @@ def test_the_report_states_both_rules_and_the_family(tmp_path):
     eum = next(line for line in lines if "| eum | EMOS | CAPQL |" in line)
     assert eum.endswith("| exploratory |")
     assert "## Primary comparisons (Holm-corrected family)" in md
+
+
+def test_the_default_and_its_control_can_be_named_per_experiment():
+    recs = _grid([13000, 13100, 12900], [10000, 10100, 9900], ("MOPPO-indep[shared-training]", "moppo-indep"))
+    for r in recs:  # the default of these runs is a named variant
+        if r["task"]["label"] == "EMOS":
+            r["task"]["label"] = "EMOS[shared-norm]"
+            for e in r["evaluations"]:
+                e["label"] = "EMOS[shared-norm]"
+    rules = rule_table(recs)
+    assert build_family(rules).entries == {}  # no EMOS / MOPPO-indep rows: an empty family
+    fam = build_family(rules, emos="EMOS[shared-norm]", control="MOPPO-indep[shared-training]")
+    assert set(fam.entries) == {(rule, "steps1000", ENV, "EMOS[shared-norm]", "MOPPO-indep[shared-training]")
+                                for rule in ("kept", "final")}
+    assert "default configuration of these runs: EMOS[shared-norm]" in family_section(fam)

@@ -105,7 +105,7 @@ def test_an_experiment_without_records_is_said_so(tmp_path, monkeypatch, capsys)
     with pytest.raises(SystemExit):
         main(["report", "no-such-thing"])
     err = capsys.readouterr().err
-    assert "no-such-thing is neither a results folder nor an experiment" in err and "tiny-grid" in err
+    assert "no-such-thing is not a results folder (no such folder) nor an experiment" in err and "tiny-grid" in err
 
 
 def test_the_committed_manifest_names_every_record_folder_and_the_docs_commands_name_its_experiments():
