@@ -1,10 +1,11 @@
 """Numbers in a document's tables that the report of their experiment does not contain.
 
-A markdown table that follows ``python -m benchmarks report EXPERIMENT`` in a document (up to the next
-``##`` heading or the next report command) quotes that experiment's report (``report`` of
-``benchmarks/experiments.toml``, its ``report.md``). Every number of such a table must appear, written the
-same way (digits, separators and rounding), somewhere in that report; :func:`unproduced` lists those that
-do not. ``python -m benchmarks.doccheck BENCHMARKS.md`` prints them.
+A markdown table that follows ``python -m benchmarks report EXPERIMENT`` (or ``ablation EXPERIMENT``) in a
+document, up to the next ``##`` heading or the next such command, quotes that experiment's report (its
+``report`` folder's ``report.md``, or its ``ablation`` file, in ``benchmarks/experiments.toml``). Every number
+of such a table must appear, written the same way (digits, separators and rounding), somewhere in that
+report; :func:`unproduced` lists those that do not. ``python -m benchmarks.doccheck BENCHMARKS.md
+docs/ablation.md`` prints them.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import re
 import sys
 
 NUMBER = re.compile(r"(?<![\w.])\d(?:[\d,]*\d)?(?:\.\d+)?(?![\w.]*\w)")
-COMMAND = re.compile(r"python -m benchmarks report ([A-Za-z0-9][\w-]*)")
+COMMAND = re.compile(r"python -m benchmarks (?:report|ablation) ([A-Za-z0-9][\w-]*)")
 
 
 def numbers(text: str) -> set[str]:
@@ -54,9 +55,10 @@ def main(argv: list[str] | None = None) -> int:
     manifest = load_manifest()
     reports = {}
     for name, exp in manifest.items():
-        path = ROOT / exp.report / "report.md" if exp.report else None
-        if path is not None and path.exists():
-            reports[name] = path.read_text()
+        paths = [ROOT / exp.report / "report.md"] if exp.report else []
+        paths += [ROOT / exp.ablation] if exp.ablation else []
+        if any(p.exists() for p in paths):
+            reports[name] = "\n".join(p.read_text() for p in paths if p.exists())
     bad = 0
     for doc in argv or ["BENCHMARKS.md"]:
         for lineno, number, name in unproduced((ROOT / doc).read_text(), reports):

@@ -39,3 +39,9 @@ def test_a_number_the_report_does_not_contain_is_listed():
     assert [row[1] for row in quoted_tables(DOC)] == [9, 11]
     assert unproduced(DOC, {}) == [(11, n, "grid-a") for n in sorted({"99,023", "100,485", "97,759", "1.37", "0.80",
                                                                       "5.46"})]
+
+
+def test_an_ablation_command_quotes_its_ablation_page():
+    doc = "## A\n\n```bash\npython -m benchmarks ablation abl-x\n```\n\n| configuration | HV |\n|---|---|\n| EMOS | 1.09 [0.89, 1.41] |\n"
+    assert unproduced(doc, {"abl-x": "| EMOS | 1.09 [0.89, 1.41] not established |"}) == []
+    assert unproduced(doc, {"abl-x": "| EMOS | 1.09 [0.89, 1.42] |"}) == [(9, "1.41", "abl-x")]
