@@ -86,6 +86,8 @@ def _load(dirs: Path | str | list):
     dirs = [dirs] if isinstance(dirs, (str, Path)) else list(dirs)
     chosen: dict[tuple, dict] = {}
     for d in dirs:
+        if not (Path(d) / "runs").is_dir():  # checked before ResultsStore, which would create it
+            raise ValueError(f"DIR {d} is not a results folder (no runs/ inside)")
         records = [r for r in ResultsStore(Path(d)).records() if r.get("status") == "finished"]
         if not records:
             raise ValueError(f"no finished runs in {d}/runs")
