@@ -276,9 +276,22 @@ class EMOS(PGMORL):
         return persistence.load_checkpoint(path, cls, **overrides)
 
     # ----------------------------------------------------------------- evaluation
+    @property
+    def normalizers(self) -> List[NormalizerState]:
+        """Each member's normalizer moments (:meth:`member_normalizer`): with ``member_normalizers`` its own,
+        else a copy of the population's shared statistics as they are now (never stale; writes to it are dropped)."""
+        if self.config.member_normalizers:
+            return self._normalizers
+        shared = NormalizerState.capture(self.env)
+        return [shared.copy() for _ in range(len(self.agents))]
+
+    @normalizers.setter
+    def normalizers(self, value: List[NormalizerState]) -> None:
+        self._normalizers = list(value)
+
     def member_normalizer(self, i: int) -> NormalizerState:
-        """Normalizer moments member ``i`` trains with: its own, or the population's shared ones."""
-        return self.normalizers[i] if self.config.member_normalizers else NormalizerState.capture(self.env)
+        """Normalizer moments member ``i`` trains with: its own, or the population's shared ones (the training env's)."""
+        return self._normalizers[i] if self.config.member_normalizers else NormalizerState.capture(self.env)
 
     def member_obs_stats(self, i: int) -> ObservationStats:
         """Frozen observation statistics member ``i`` is evaluated with (its own training statistics)."""
@@ -480,7 +493,8 @@ class EMOS(PGMORL):
             with th.no_grad():
                 vector_to_parameters(child, target_agent.networks.parameters())
             target_agent.optimizer = th.optim.Adam(target_agent.networks.parameters(), lr=self.learning_rate, eps=1e-5)
-            self.normalizers[slot] = self.normalizers[source].copy()
+            if cfg.member_normalizers:
+                self.normalizers[slot] = self.normalizers[source].copy()
             self.roots[slot] = self.roots[source]
             if target is not None:
                 self._set_weight(target_agent, target[0])
@@ -798,7 +812,7 @@ class EMOS(PGMORL):
         """What makes member ``i`` (parameters, optimizer, weight, normalizer moments, origin, evaluation)."""
         agent = self.agents[i]
         return {"params": parameters_to_vector(agent.networks.parameters()).detach().clone(),
-                "optimizer": agent.optimizer, "weight": agent.np_weights.copy(), "normalizer": self.normalizers[i].copy(),
+                "optimizer": agent.optimizer, "weight": agent.np_weights.copy(), "normalizer": self.member_normalizer(i).copy(),
                 "root": int(self.roots[i]), "evaluation": self.evaluations[i].copy(),
                 "episodes": self.episode_returns[i].copy(), "eval_seed": int(self.eval_seeds[i])}
 
@@ -809,7 +823,9 @@ class EMOS(PGMORL):
             vector_to_parameters(state["params"], agent.networks.parameters())
         agent.optimizer = state["optimizer"]
         self._set_weight(agent, state["weight"])
-        self.normalizers[i], self.roots[i] = state["normalizer"], state["root"]
+        if self.config.member_normalizers:  # shared statistics are the env's, not a member's
+            self._normalizers[i] = state["normalizer"]
+        self.roots[i] = state["root"]
         self.evaluations[i], self.episode_returns[i] = state["evaluation"], state["episodes"]
         self.eval_seeds[i] = state["eval_seed"]
 

@@ -240,10 +240,10 @@ class Population:
         _check_member_set(members)
         ckpt = path if isinstance(path, dict) else P.read_checkpoint(path)
         if members == "population":
-            stats = P.member_obs_stats(ckpt)
+            norms = P.member_normalizer_states(ckpt)  # what EMOS.member_normalizer gave each member
             evals = P._np(ckpt["evaluations"])
-            ms = [Member(net, stats[i], evals[i], P._np(m["weights"]).astype(np.float64), f"member {i}",
-                         NormalizerState.from_list(m["normalization"]).reward_scale() if "normalization" in m else None)
+            ms = [Member(net, norms[i].obs_stats(), evals[i], P._np(m["weights"]).astype(np.float64), f"member {i}",
+                         norms[i].reward_scale())
                   for i, (net, m) in enumerate(zip(P.member_networks(ckpt), ckpt["members"]))]
         else:
             ms = [Member(e["network"], e["obs_stats"], e["evaluation"], P._np(e["weights"]).astype(np.float64),

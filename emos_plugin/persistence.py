@@ -244,11 +244,19 @@ def pooled_obs_stats(ckpt: dict) -> ObservationStats:
     return NormalizerState.from_list(ckpt["env_statistics"]).obs_stats()
 
 
+def member_normalizer_states(ckpt: dict) -> list[NormalizerState]:
+    """Each member's normalizer moments in a checkpoint, as ``EMOS.member_normalizer`` gives them: its own with
+    ``member_normalizers``, else the shared training statistics (``env_statistics``; also for files whose members
+    hold stale copies)."""
+    own = bool(ckpt["emos_config"].get("member_normalizers", False))
+    shared = NormalizerState.from_list(ckpt["env_statistics"])
+    return [NormalizerState.from_list(m["normalization"]) if own and "normalization" in m else shared.copy()
+            for m in ckpt["members"]]
+
+
 def member_obs_stats(ckpt: dict) -> list[ObservationStats]:
     """Each member's own frozen observation statistics (the shared ones for a run without member normalizers)."""
-    own = bool(ckpt["emos_config"].get("member_normalizers", False))
-    return [NormalizerState.from_list(m["normalization"]).obs_stats() if own and "normalization" in m
-            else pooled_obs_stats(ckpt) for m in ckpt["members"]]
+    return [n.obs_stats() for n in member_normalizer_states(ckpt)]
 
 
 def _check_fits(agent: "EMOS", ckpt: dict) -> None:
