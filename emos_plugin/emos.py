@@ -27,7 +27,7 @@ from emos_plugin import selection as sel
 from emos_plugin.config import EMOSConfig, check_moppo_batch, preset_config
 from emos_plugin.evaluation import act, evaluate_networks
 from emos_plugin.normalization import NormalizerState, ObservationStats
-from emos_plugin.seeding import EVAL_SEEDS, SEED_SPACE, TRAIN_SEEDS, derived_seed
+from emos_plugin.seeding import EVAL_SEEDS, SEED_SPACE, TRAIN_SEEDS, derived_seed, learner_generators
 from emos_plugin.weights import candidate_weights, gap_weight, least_covered_weight, warmup_weights
 from emos_plugin.workers import EnvStepCounter, EvalTask, TrainTask, WorkerSpec, check_parallel, counted_steps, \
     eval_tasks, make_pool, merge_evaluations
@@ -212,6 +212,9 @@ class EMOS(PGMORL):
                 clip_vloss, max_grad_norm, norm_adv, target_kl, gae, gae_lambda, device, group,
             )
         self.env.envs = [EnvStepCounter(e) for e in self.env.envs]  # global_step counts real env steps
+        # np_random (PGMORL's, from the seed) feeds EMOS's operators only; each learner shuffles with its own
+        for agent, rng in zip(self.agents, learner_generators(seed, pop_size)):
+            agent.np_random = rng
         self.delta_weight = delta_weight
         self.predictor = None  # PGMORL's prediction model is not used by EMOS (thesis 4.1)
         self.origin = origin

@@ -10,7 +10,8 @@ members' networks, optimizer states, weight vectors and step counters, the evalu
 per-episode returns and fitness, the Pareto archive (networks, observation statistics,
 evaluations), the running moments of every training sub-environment's NormalizeObservation
 and MONormalizeReward wrappers, the training progress (warm-up iterations done, generation,
-global step), the history, the random states (numpy generator, torch, Python) and the
+global step), the history, the random states (the operators' and each learner's numpy generator, torch,
+Python) and the
 package versions. Restoring all of it makes a resumed run continue exactly as the
 uninterrupted one.
 
@@ -55,7 +56,8 @@ if TYPE_CHECKING:  # pragma: no cover
 logger = logging.getLogger(__name__)
 
 CHECKPOINT_FORMAT = "emos-plugin/checkpoint"
-FORMAT_VERSION = 2  # 2: per-member normalizers, origins, evaluation seeds, children, preset, step counters
+FORMAT_VERSION = 3  # 2: per-member normalizers, origins, evaluation seeds, children, preset, step counters;
+# 3: each member's learner generator (random.learners) apart from the operators' (random.numpy)
 LATEST = "latest.pt"
 PathLike = Union[str, os.PathLike]
 _VERSIONED = ("emos-plugin", "morl-baselines", "mo-gymnasium", "gymnasium", "torch", "numpy", "mujoco")
@@ -124,15 +126,31 @@ def reward_scale(stats: list[dict]) -> np.ndarray:
 
 # --------------------------------------------------------------------------- random states
 def random_states(generator: np.random.Generator) -> dict:
-    """States of the run's numpy generator, torch's CPU (and CUDA, when available) generators and Python's ``random``."""
+    """States of the run's numpy generator (EMOS's operators), torch's CPU (and CUDA, when available) generators and Python's ``random``."""
     version, internal, gauss = random.getstate()
     cuda = [t.clone() for t in th.cuda.get_rng_state_all()] if th.cuda.is_available() else []
     return {"numpy": _plain(generator.bit_generator.state), "torch": th.get_rng_state().clone(), "torch_cuda": cuda,
             "python": [version, list(internal), gauss]}
 
 
+def learner_states(agent: "EMOS") -> list[dict]:
+    """States of the members' learner generators (MOPPO's ``np_random``, one per member)."""
+    return [_plain(a.np_random.bit_generator.state) for a in agent.agents]
+
+
+def restore_learner_states(agent: "EMOS", states: Optional[list]) -> None:
+    """Restore :func:`learner_states` in place; a file without them (format < 3, one generator shared by the
+    operators and every learner) keeps the learners' generators derived from the seed, with a warning."""
+    if states is None:
+        logger.warning("checkpoint of format < 3 has no learner generators: the members' minibatch order continues "
+                       "from generators derived from the seed, so the rest of the run differs from the original's")
+        return
+    for a, state in zip(agent.agents, states):
+        a.np_random.bit_generator.state = state
+
+
 def restore_random_states(generator: np.random.Generator, states: dict) -> None:
-    """Restore :func:`random_states` in place (the generator object shared with the MOPPO members is kept)."""
+    """Restore :func:`random_states` in place (the operators' generator object is kept)."""
     generator.bit_generator.state = states["numpy"]
     th.set_rng_state(states["torch"])
     cuda = states.get("torch_cuda") or []
@@ -210,7 +228,7 @@ def state_dict(agent: "EMOS") -> dict:
                      "total_timesteps": getattr(agent, "total_timesteps", None)},
         "history": _plain(agent.history, arrays="list"),
         "timings": _plain(getattr(agent, "timings", None)),
-        "random": random_states(agent.np_random),
+        "random": {**random_states(agent.np_random), "learners": learner_states(agent)},
     }
 
 
@@ -328,6 +346,7 @@ def restore_state(agent: "EMOS", ckpt: dict) -> None:
     if ckpt.get("timings") is not None:
         agent.timings = dict(ckpt["timings"])
     restore_random_states(agent.np_random, ckpt["random"])
+    restore_learner_states(agent, ckpt["random"].get("learners"))
 
 
 # --------------------------------------------------------------------------- seal: digest and schema version

@@ -1,0 +1,79 @@
+"""Random streams are apart: EMOS's operators, each member's learner and each member's evaluation actions.
+
+Changing how much training draws (update_epochs) leaves the operators' draws alone; a member's
+sampled evaluation does not depend on which other members are evaluated with it or how they are
+split over workers; checkpoints carry every generator.
+"""
+
+import logging
+
+import numpy as np
+import pytest
+import torch
+from torch.nn.utils import parameters_to_vector
+
+from emos_plugin import EMOS
+from emos_plugin import persistence
+from emos_plugin.evaluation import evaluate_networks
+from emos_plugin.seeding import learner_generators, stream_seed
+from emos_plugin.workers import EvalTask, MemberWorker, eval_tasks, merge_evaluations
+
+REF = np.array([-100.0, -100.0])
+SMALL = dict(num_envs=2, steps_per_iteration=64, warmup_iterations=1, evolutionary_iterations=1,
+             num_minibatches=2, update_epochs=1, num_eval_episodes=2, log=False, progress_bar=False)
+THESIS_CROSSOVER = dict(recombination_rate=1.0, crossover_mode="any", child_weight="slot", adaptive_mutation=False)
+
+
+def _warmed(**kw):
+    agent = EMOS("mo-hopper-2d-v4", seed=0, **{**SMALL, **kw})
+    agent.train(agent.warmup_steps_needed(), ref_point=REF)
+    return agent
+
+
+def _vec(agent, i):
+    return parameters_to_vector(agent.agents[i].networks.parameters()).detach().clone()
+
+
+def test_learner_generators_are_derived_per_member():
+    a, b = learner_generators(5, 3), learner_generators(5, 3)
+    draws = [g.integers(2**32, size=4).tolist() for g in a]
+    assert draws == [g.integers(2**32, size=4).tolist() for g in b]  # from the seed
+    assert len({tuple(d) for d in draws}) == 3  # one stream per member
+    assert stream_seed(5, "learner", 0) != stream_seed(5, "eval_actions", 0)
+    with pytest.raises(ValueError, match="stream must be one of"):
+        stream_seed(5, "operators", 0)
+
+
+def test_update_epochs_do_not_change_the_operators_draws():
+    one, two = _warmed(update_epochs=1, **THESIS_CROSSOVER), _warmed(update_epochs=3, **THESIS_CROSSOVER)
+    assert one.agents[0].np_random is not one.np_random  # training shuffles with the member's own generator
+    assert one.np_random.bit_generator.state == two.np_random.bit_generator.state
+    assert not torch.equal(_vec(one, 0), _vec(two, 0))  # the training did differ
+    # the same population in both runs: the first evolve draws the same parents, cut points and noise
+    for i in range(one.pop_size):
+        two.agents[i].networks.load_state_dict(one.agents[i].networks.state_dict())
+    for agent in (one, two):
+        agent.fitness_values = np.array([1.0, 5.0, 3.0, 0.0])
+    s1, s2 = one.evolve(), two.evolve()
+    assert s1.points == s2.points and s1.crossover == s2.crossover == [True]
+    assert s1.replaced.tolist() == s2.replaced.tolist() == [3]
+    assert torch.equal(_vec(one, 3), _vec(two, 3))
+
+
+def test_checkpoints_carry_every_learners_generator(tmp_path, caplog):
+    agent = _warmed()
+    path = agent.save(tmp_path / "run.pt")
+    loaded = EMOS.load(path, progress_bar=False)
+    assert loaded.np_random.bit_generator.state == agent.np_random.bit_generator.state
+    for a, b in zip(agent.agents, loaded.agents):
+        assert b.np_random is not loaded.np_random
+        assert b.np_random.bit_generator.state == a.np_random.bit_generator.state
+    # a file of format 2 (one generator for operators and learners) still loads, with a warning
+    old = persistence.read_checkpoint(path)
+    del old["random"]["learners"]
+    old["format_version"] = 2
+    persistence.atomic_torch_save(persistence.seal(old), tmp_path / "old.pt")
+    with caplog.at_level(logging.WARNING, logger="emos_plugin.persistence"):
+        again = EMOS.load(tmp_path / "old.pt", progress_bar=False)
+    assert "no learner generators" in caplog.text
+    assert again.np_random.bit_generator.state == agent.np_random.bit_generator.state
