@@ -131,7 +131,9 @@ class EMOSConfig:
             env steps to ``total_timesteps``; True charges the evaluation env steps too: the schedules
             (exploration and novelty weights) and the stop use training + evaluation steps, so a run
             ends with fewer training steps (its last evaluation may pass the total).
-        deterministic_eval: evaluate with the mean action (True) or a sampled action (False).
+        deterministic_eval: evaluate with the mean action (True) or a sampled action (False; member i's
+            actions come from a generator of (evaluation seed, i), so its returns do not depend on the
+            other members evaluated with it nor on how they are split over workers).
     """
 
     pop_size: int = 4

@@ -331,10 +331,10 @@ class EMOS(PGMORL):
         E, det = self.config.num_eval_episodes, self.config.deterministic_eval
         if self._pool is None:
             returns, lengths = evaluate_networks([self.agents[i].networks for i in members], self.env_id, stats, E,
-                                                 self.gamma, seed, det, return_lengths=True)
+                                                 self.gamma, seed, det, return_lengths=True, members=members)
         else:
             parts = eval_tasks([self.agents[i].networks.state_dict() for i in members], stats, E, self.workers,
-                               self.gamma, seed, det)
+                               self.gamma, seed, det, members)
             returns, lengths = merge_evaluations(parts, self._pool.map("evaluate", [t for _, t in parts]),
                                                  len(members), E, self.reward_dim)
         self.eval_steps += int(lengths.sum())

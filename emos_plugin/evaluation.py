@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from emos_plugin.normalization import OBS_CLIP, NormalizerState, ObservationStats  # noqa: F401 (re-exported)
+from emos_plugin.seeding import stream_seed
 
 
 def training_obs_stats(vector_env: gym.vector.SyncVectorEnv) -> ObservationStats:
@@ -22,14 +23,28 @@ def training_obs_stats(vector_env: gym.vector.SyncVectorEnv) -> ObservationStats
     return NormalizerState.capture(vector_env).obs_stats()
 
 
-def act(network: torch.nn.Module, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
-    """Actions of a MOPPONet for a batch of (already normalized) observations, as a numpy array."""
+def act(network: torch.nn.Module, obs: np.ndarray, deterministic: bool = True,
+        generator: torch.Generator | None = None) -> np.ndarray:
+    """Actions of a MOPPONet for a batch of (already normalized) observations, as a numpy array.
+
+    Not ``deterministic``: a sample of the Gaussian policy N(mean, exp(logstd)), drawn from ``generator``
+    (a CPU generator) when given, else from torch's global generator (as MOPPO samples).
+    """
     device = next(network.parameters(), torch.empty(0)).device
     with torch.no_grad():
         x = torch.as_tensor(obs, dtype=torch.float32, device=device)
         if deterministic:
             return network.actor_mean(x).cpu().numpy()
-        return network.get_action_and_value(x)[0].cpu().numpy()
+        if generator is None:
+            return network.get_action_and_value(x)[0].cpu().numpy()
+        mean = network.actor_mean(x)
+        noise = torch.randn(mean.shape, generator=generator, dtype=mean.dtype).to(device)
+        return (mean + torch.exp(network.actor_logstd.expand_as(mean)) * noise).cpu().numpy()
+
+
+def action_generator(seed: int, member: int) -> torch.Generator:
+    """Generator of member ``member``'s sampled actions in the evaluation of seed ``seed`` (whoever evaluates it)."""
+    return torch.Generator().manual_seed(stream_seed(seed, "eval_actions", member))
 
 
 def evaluate_networks(
@@ -42,6 +57,7 @@ def evaluate_networks(
     deterministic: bool = True,
     env_kwargs: dict | None = None,
     return_lengths: bool = False,
+    members: Sequence[int] | None = None,
 ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """Discounted raw vector returns of every network over ``num_episodes`` episodes; shape (P, E, m).
 
@@ -49,7 +65,9 @@ def evaluate_networks(
     None feeds raw observations (how morl-baselines' PGMORL evaluates). Episode e of every policy
     starts from ``reset(seed=seed + e)`` so policies are compared on the same initial states.
     Actions are clipped to the action space, as MOPPO's ClipAction does. With ``return_lengths``
-    also returns the (P, E) episode lengths (environment steps).
+    also returns the (P, E) episode lengths (environment steps). Not ``deterministic``, network p samples
+    its actions from :func:`action_generator` of (``seed``, ``members[p]``) (default ``members``: 0..P-1),
+    so a member's returns do not depend on the other networks of the call.
     """
     if num_episodes < 1:
         raise ValueError(f"num_episodes must be >= 1; got {num_episodes}")
@@ -57,6 +75,10 @@ def evaluate_networks(
     stats = list(obs_stats) if isinstance(obs_stats, (list, tuple)) else [obs_stats] * P
     if len(stats) != P:
         raise ValueError(f"obs_stats must be one statistics object or one per network ({P}); got {len(stats)}")
+    ids = list(range(P)) if members is None else [int(k) for k in members]
+    if len(ids) != P:
+        raise ValueError(f"members must name one member per network ({P}); got {len(ids)}")
+    gens = [None] * P if deterministic else [action_generator(seed, k) for k in ids]
     envs = [mo_gym.make(env_id, **(env_kwargs or {})) for _ in range(P * E)]
     low, high = envs[0].action_space.low, envs[0].action_space.high
     m = envs[0].unwrapped.reward_space.shape[0]
@@ -72,7 +94,7 @@ def evaluate_networks(
             rows = rows[active[rows]]
             if rows.size:
                 x = obs[rows] if stats[p] is None else stats[p].transform(obs[rows])
-                actions[rows] = act(net, x, deterministic)
+                actions[rows] = act(net, x, deterministic, gens[p])
         for j in np.flatnonzero(active):
             o, r, terminated, truncated, _ = envs[j].step(np.clip(actions[j], low, high))
             returns[j] += discount[j] * np.asarray(r, dtype=np.float64)

@@ -3,8 +3,9 @@
 A task carries what a member's update needs as tensors and plain values (network and optimizer
 state, weight, normalizer moments, run-wide iteration numbers). A worker owns a vector env built
 as PGMORL builds its own and one MOPPO learner; it loads the task into them, runs the iterations
-and returns the new state. Every random draw of a task is seeded from (run seed, iteration number):
-a result does not depend on which worker ran it, nor on how many workers there are.
+and returns the new state. Every random draw of a task is seeded from (run seed, iteration number),
+or for an evaluation from (evaluation seed, member index): a result does not depend on which worker
+ran it, nor on how many workers there are.
 
 Backends: ``"process"`` (spawned local processes, :class:`ProcessPool`) and ``"ray"`` (Ray actors,
 :class:`RayPool`, on a local Ray instance or a cluster at ``address``). This module imports neither
@@ -103,6 +104,7 @@ class EvalTask:
     gamma: float
     seed: int
     deterministic: bool
+    members: Optional[list[int]] = None  # the members' indices in the population (seed their sampled actions)
 
 
 @dataclass(frozen=True)
@@ -191,10 +193,8 @@ class MemberWorker:
         for net, state in zip(nets, task.networks):
             net.load_state_dict(state)
         stats = [ObservationStats(**s) for s in task.obs_stats]
-        if not task.deterministic and self.spec.seed is not None:
-            th.manual_seed(task.seed)
         return evaluate_networks(nets, self.spec.env_id, stats, task.num_episodes, task.gamma, task.seed,
-                                 task.deterministic, return_lengths=True)
+                                 task.deterministic, return_lengths=True, members=task.members)
 
 
 def _clone_optimizer_state(state: dict) -> dict:
@@ -205,16 +205,20 @@ def _clone_optimizer_state(state: dict) -> dict:
 
 
 def eval_tasks(networks: list[dict], stats: list[ObservationStats], num_episodes: int, workers: int, gamma: float,
-               seed: int, deterministic: bool) -> list[tuple[list[int], EvalTask]]:
+               seed: int, deterministic: bool, members: Optional[list[int]] = None) -> list[tuple[list[int], EvalTask]]:
     """Split an evaluation of P members into up to ``workers`` tasks of whole members; returns (member rows, task).
+
+    ``members`` (default 0..P-1) are the population indices of the networks: they seed each member's
+    sampled actions (:func:`emos_plugin.evaluation.action_generator`), so chunking does not change them.
 
     Episodes are not split: a policy's forward pass over a batch of E observations can differ in the
     last float bits from batches of other sizes, and a member's returns must not depend on ``workers``.
     """
     plain = [s.to_dict() for s in stats]
+    ids = list(range(len(networks))) if members is None else [int(k) for k in members]
     chunks = [list(map(int, c)) for c in np.array_split(np.arange(len(networks)), workers) if len(c)]
     return [(rows, EvalTask([networks[r] for r in rows], [plain[r] for r in rows], num_episodes, gamma, seed,
-                            deterministic)) for rows in chunks]
+                            deterministic, [ids[r] for r in rows])) for rows in chunks]
 
 
 def merge_evaluations(parts: list[tuple[list[int], EvalTask]], results: list[tuple], P: int, E: int, m: int):

@@ -16,7 +16,7 @@ from emos_plugin import EMOS
 from emos_plugin import persistence
 from emos_plugin.evaluation import evaluate_networks
 from emos_plugin.seeding import learner_generators, stream_seed
-from emos_plugin.workers import EvalTask, MemberWorker, eval_tasks, merge_evaluations
+from emos_plugin.workers import MemberWorker, eval_tasks, merge_evaluations
 
 REF = np.array([-100.0, -100.0])
 SMALL = dict(num_envs=2, steps_per_iteration=64, warmup_iterations=1, evolutionary_iterations=1,
@@ -77,3 +77,46 @@ def test_checkpoints_carry_every_learners_generator(tmp_path, caplog):
         again = EMOS.load(tmp_path / "old.pt", progress_bar=False)
     assert "no learner generators" in caplog.text
     assert again.np_random.bit_generator.state == agent.np_random.bit_generator.state
+
+
+# ----------------------------------------------------------------------------------------- sampled evaluations
+@pytest.fixture(scope="module")
+def fresh():
+    return EMOS("mo-hopper-2d-v4", seed=4, **SMALL)
+
+
+def _stochastic(nets, stats, members, seed=7):
+    return evaluate_networks(nets, "mo-hopper-2d-v4", stats, 2, 0.99, seed, deterministic=False, members=members)
+
+
+def test_a_members_sampled_returns_do_not_depend_on_its_company_or_chunking(fresh):
+    nets = [a.networks for a in fresh.agents]
+    stats = [fresh.member_obs_stats(i) for i in range(fresh.pop_size)]
+    together = _stochastic(nets, stats, [0, 1, 2, 3])
+    alone = _stochastic([nets[2]], [stats[2]], [2])
+    np.testing.assert_array_equal(alone[0], together[2])
+    np.testing.assert_array_equal(_stochastic(nets[1:3], stats[1:3], [1, 2])[1], together[2])
+    # chunked over two workers (run here, one task after the other)
+    worker = MemberWorker(fresh._worker_spec())
+    parts = eval_tasks([n.state_dict() for n in nets], stats, 2, 2, 0.99, 7, False, [0, 1, 2, 3])
+    assert [rows for rows, _ in parts] == [[0, 1], [2, 3]] and parts[1][1].members == [2, 3]
+    results = [worker.evaluate(task) for _, task in parts]
+    chunked, _ = merge_evaluations(parts, results, 4, 2, 2)
+    np.testing.assert_array_equal(chunked, together)
+    # the draws are samples: another seed or the mean action give other returns
+    assert not np.array_equal(_stochastic([nets[2]], [stats[2]], [2], seed=8)[0], alone[0])
+    mean = evaluate_networks([nets[2]], "mo-hopper-2d-v4", stats[2], 2, 0.99, 7, deterministic=True)
+    assert not np.array_equal(mean[0], alone[0])
+
+
+def test_emos_evaluates_with_sampled_actions_when_asked(fresh):
+    for det in (True, False):
+        agent = EMOS("mo-hopper-2d-v4", seed=4, deterministic_eval=det, **SMALL)
+        agent.evaluate_members([1, 3])
+        seed = int(agent.eval_seeds[1])
+        nets = [agent.agents[i].networks for i in (1, 3)]
+        stats = [agent.member_obs_stats(i) for i in (1, 3)]
+        expected = evaluate_networks(nets, agent.env_id, stats, 2, agent.gamma, seed, deterministic=det, members=[1, 3])
+        np.testing.assert_array_equal(agent.episode_returns[[1, 3]], expected)
+        other = evaluate_networks(nets, agent.env_id, stats, 2, agent.gamma, seed, deterministic=not det, members=[1, 3])
+        assert not np.array_equal(agent.episode_returns[[1, 3]], other)
