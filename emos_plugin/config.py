@@ -210,15 +210,17 @@ class EMOSConfig:
 
 # Named configurations. "default" is EMOSConfig's defaults. "thesis" is the thesis's operators and
 # Table 6.1 (shared normalizers, MOPPO's fixed reset seed, raw regret from the reference point,
-# random update weights, crossover of any parents, children on their parent's weight), with the
-# thesis code's bugs fixed (offspring are inserted, evaluation uses the training statistics).
+# random update weights, crossover of any parents, children on the replaced member's weight, no
+# fine-tune, the child replaces the argmin of the fitness over P outside the parents as Algorithm 3
+# writes it, even a member just updated), with the thesis code's bugs fixed (offspring are inserted,
+# evaluation uses the training statistics).
 # "independent" is the scientific control: the default's training (shared normalizers, fresh starts,
 # own weights) of every member in turn, without selection or evolution.
 PRESETS: dict[str, dict[str, Any]] = {
     "default": {},
     "thesis": {"regret_reference": "ref_point", "selection_scale": "raw", "weight_strategy": "random",
                "member_normalizers": False, "fresh_starts": False, "crossover_mode": "any",
-               "child_weight": "slot", "child_finetune_iterations": 0},
+               "child_weight": "slot", "child_finetune_iterations": 0, "protect_updated": False},
     "independent": {"evolution": False, "weight_strategy": "keep", "child_finetune_iterations": 0,
                     "num_updates": "pop_size"},
 }

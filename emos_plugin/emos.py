@@ -412,26 +412,31 @@ class EMOS(PGMORL):
             if cfg.fitness_scale == "range" else None
         scale = (lambda x: np.asarray(x, dtype=np.float64)) if ranges is None else (lambda x: sel.rescale(x, ranges))
         e = scale(self.evaluations)
-        if cfg.novelty_neighbours == "population":
-            nov = ev.novelty(e, cfg.novelty_k)
-        else:
-            pool = list(self.archive.evaluations)
-            if cfg.novelty_neighbours == "both":
-                pool += list(self.evaluations)
-            nov = ev.novelty(e, cfg.novelty_k, scale(np.array(pool)))
+        nov = self._novelty(scale)
         omega = ev.novelty_weight(self.budget_used, total_timesteps, cfg.novelty_scale) if cfg.adaptive_novelty \
             else cfg.novelty_weight
         self.novelty_values, self.omega = nov, omega
         self.fitness_values = ev.fitness(e, nov, omega)
         # the adaptive mutation rate base / (1 + fitness) keeps the thesis's raw-return fitness
         self.mutation_fitness = self.fitness_values if ranges is None else \
-            ev.fitness(self.evaluations, ev.novelty(self.evaluations, cfg.novelty_k), omega)
+            ev.fitness(self.evaluations, self._novelty(lambda x: np.asarray(x, dtype=np.float64)), omega)
         if cfg.fitness_mode == "hv-contribution":
             if self.ref_point is None:
                 raise ValueError("fitness_mode='hv-contribution' needs the reference point of train()")
             self.hv_contributions = ev.hypervolume_contributions(self.evaluations, self.ref_point)
             self.fitness_values = ev.contribution_ranks(self.hv_contributions, self.fitness_values)
         return self.fitness_values
+
+    def _novelty(self, scale: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+        """Novelty (4.3) of the members among the ``novelty_neighbours`` pool, every point mapped by ``scale``."""
+        cfg = self.config
+        e = scale(self.evaluations)
+        if cfg.novelty_neighbours == "population":
+            return ev.novelty(e, cfg.novelty_k)
+        pool = list(self.archive.evaluations)
+        if cfg.novelty_neighbours == "both":
+            pool += list(self.evaluations)
+        return ev.novelty(e, cfg.novelty_k, scale(np.array(pool)))
 
     def _mutation_fitness(self) -> np.ndarray:
         """Raw-return fitness of the members for the adaptive mutation rate (``fitness_values`` on raw returns)."""
