@@ -88,7 +88,7 @@ def _config_overrides(args: argparse.Namespace) -> dict:
 def cmd_train(args: argparse.Namespace) -> int:
     from emos_plugin import EMOS
     from emos_plugin.plotting import objective_names, plot_fronts, write_front_csv
-    from emos_plugin.config import preset_config
+    from emos_plugin.config import preset_config, warmup_steps
     from emos_plugin.preflight import check_env_id, check_output_dir
     from emos_plugin.workers import check_parallel
 
@@ -97,7 +97,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                        preset_config(args.preset, args.pop_size, **_config_overrides(args)).member_normalizers)
     except ValueError as err:
         raise ValueError(f"--workers/--backend/--address: {err} (--member-normalizers)") from None
-    need = args.warmup_iterations * args.pop_size * args.num_envs * args.steps_per_iteration
+    need = warmup_steps(args.warmup_iterations, args.pop_size, args.num_envs, args.steps_per_iteration)
     if args.steps < need:  # the same check as EMOS.check_train_args, before a wandb run is opened
         raise ValueError(f"total_timesteps must be >= {need} for the warm-up (warmup_iterations x pop_size x "
                          f"num_envs x steps_per_iteration); got {args.steps} (--steps)")

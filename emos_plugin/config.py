@@ -50,6 +50,12 @@ def check_moppo_batch(num_envs: int, steps_per_iteration: int, num_minibatches: 
                          f"which would be 0); got {num_minibatches}")
 
 
+def warmup_steps(warmup_iterations: int, pop_size: int, num_envs: int, steps_per_iteration: int) -> int:
+    """Upper bound of the warm-up's environment steps: warmup_iterations x pop_size x num_envs x steps_per_iteration
+    (every member trains ``warmup_iterations`` MOPPO iterations of num_envs x steps_per_iteration vector steps)."""
+    return int(warmup_iterations) * int(pop_size) * int(num_envs) * int(steps_per_iteration)
+
+
 @dataclass(frozen=True)
 class EMOSConfig:
     """EMOS hyperparameters. The thesis's values (Table 6.1) where the thesis sets them; the

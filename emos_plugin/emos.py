@@ -24,7 +24,7 @@ from tqdm.auto import tqdm
 from emos_plugin import evolution as ev
 from emos_plugin import persistence
 from emos_plugin import selection as sel
-from emos_plugin.config import EMOSConfig, check_moppo_batch, preset_config
+from emos_plugin.config import EMOSConfig, check_moppo_batch, preset_config, warmup_steps
 from emos_plugin.evaluation import act, evaluate_networks
 from emos_plugin.normalization import NormalizerState, ObservationStats
 from emos_plugin.seeding import EVAL_SEEDS, SEED_SPACE, TRAIN_SEEDS, derived_seed, learner_generators
@@ -216,7 +216,9 @@ class EMOS(PGMORL):
         for agent, rng in zip(self.agents, learner_generators(seed, pop_size)):
             agent.np_random = rng
         self.delta_weight = delta_weight
-        self.predictor = None  # PGMORL's prediction model is not used by EMOS (thesis 4.1)
+        # PGMORL's performance buffer and prediction model are not used by EMOS (thesis 4.1); its __init__ builds
+        # them unconditionally (small and empty), so they are only dropped here
+        self.predictor = self.population = None
         self.origin = origin
         for agent, w in zip(self.agents, warmup_weights(pop_size, self.reward_dim)):
             self._set_weight(agent, w)
@@ -351,11 +353,13 @@ class EMOS(PGMORL):
         return self.evaluations[members]
 
     # ----------------------------------------------------------------- selection & evolution
+    def _stack_ranges(self) -> tuple:
+        """Objective (low, span) over the population's evaluations and the archive's."""
+        return sel.objective_ranges(np.vstack([self.evaluations, *self.archive.evaluations]))
+
     def _ranges(self) -> Optional[tuple]:
         """Objective ranges of selection and gaps: over the archive and the population ("range"), else None."""
-        if self.config.selection_scale != "range":
-            return None
-        return sel.objective_ranges(np.vstack([self.evaluations, *self.archive.evaluations]))
+        return self._stack_ranges() if self.config.selection_scale == "range" else None
 
     def _regret_reference(self, ref_point: np.ndarray) -> np.ndarray:
         if self.config.regret_reference == "ideal":
@@ -378,12 +382,13 @@ class EMOS(PGMORL):
                 "regret": sel.regret(e, r), "uncertainty": unc,
                 "alpha": sel.exploration_weight(self.budget_used, T, cfg.exploration_scale)}
 
-    def gap_target(self) -> Optional[tuple]:
+    def gap_target(self, ranges: Optional[tuple] = None) -> Optional[tuple]:
         """(weight, gap end points) of the front's largest gap on the selection scale; None without a gap.
 
         Two objectives: the weight normal to the largest gap between neighbouring archive points
-        (:func:`emos_plugin.weights.gap_weight`). More: the candidate weight farthest from every
-        member's weight (:func:`emos_plugin.weights.least_covered_weight`), end points None.
+        (:func:`emos_plugin.weights.gap_weight`), on ``ranges`` (default: those of the population and
+        archive, :meth:`_stack_ranges`). More: the candidate weight farthest from every member's weight
+        (:func:`emos_plugin.weights.least_covered_weight`), end points None.
         """
         front = np.asarray(self.archive.evaluations, dtype=np.float64)
         if self.reward_dim != 2:
@@ -391,8 +396,7 @@ class EMOS(PGMORL):
             return least_covered_weight(candidate_weights(self.delta_weight, self.reward_dim), members), None
         if len(front) < 2:
             return None
-        ranges = self._ranges() or sel.objective_ranges(np.vstack([self.evaluations, front]))
-        found = gap_weight(sel.rescale(front, ranges))
+        found = gap_weight(sel.rescale(front, ranges if ranges is not None else self._stack_ranges()))
         if found is None:
             return None
         w, (i, j) = found
@@ -408,8 +412,7 @@ class EMOS(PGMORL):
         scale (each objective over its range in the archive and population), else on raw returns.
         """
         cfg = self.config
-        ranges = sel.objective_ranges(np.vstack([self.evaluations, *self.archive.evaluations])) \
-            if cfg.fitness_scale == "range" else None
+        ranges = self._stack_ranges() if cfg.fitness_scale == "range" else None
         scale = (lambda x: np.asarray(x, dtype=np.float64)) if ranges is None else (lambda x: sel.rescale(x, ranges))
         e = scale(self.evaluations)
         nov = self._novelty(scale)
@@ -443,13 +446,14 @@ class EMOS(PGMORL):
         f = getattr(self, "mutation_fitness", None)
         return self.fitness_values if f is None or len(f) != len(self.fitness_values) else f
 
-    def _parent_pair(self, parents: np.ndarray, target: Optional[tuple]) -> np.ndarray:
-        """The two parents of a child, the one its parameters (and statistics) mainly come from first."""
+    def _parent_pair(self, parents: np.ndarray, target: Optional[tuple], ranges: Optional[tuple]) -> np.ndarray:
+        """The two parents of a child, the one its parameters (and statistics) mainly come from first
+        (nearest to the gap's middle on ``ranges``, the selection's, when given)."""
         rng = self.np_random
         pair = parents[:2] if self.config.num_parents == 2 else rng.choice(parents, size=2, replace=False)
         if target is not None and target[1] is not None:
             mid = (np.asarray(target[1][0]) + np.asarray(target[1][1])) / 2.0
-            ranges = self._ranges() or sel.objective_ranges(np.vstack([self.evaluations, *target[1]]))
+            ranges = ranges or sel.objective_ranges(np.vstack([self.evaluations, *target[1]]))
             d = np.linalg.norm(sel.rescale(self.evaluations[pair], ranges) - sel.rescale(mid, ranges), axis=1)
             pair = pair[np.argsort(d, kind="stable")]
         return np.asarray(pair)
@@ -479,10 +483,12 @@ class EMOS(PGMORL):
             exclude = np.union1d(exclude, np.flatnonzero(~ev.replaceable(self.evaluations)))
             n = min(n, self.pop_size - len(exclude))
         replaced = ev.select_weakest(self.fitness_values, exclude, n) if n > 0 else np.array([], dtype=int)
-        target = self.gap_target() if cfg.child_weight == "gap" else None
+        stack = self._stack_ranges()  # the evaluations do not change during the step: one range for all uses
+        ranges = stack if cfg.selection_scale == "range" else None
+        target = self.gap_target(stack) if cfg.child_weight == "gap" else None
         step = EvolutionStep(parents, replaced, [], [], [], [], [], [])
         for slot in replaced:
-            pair = self._parent_pair(parents, target)
+            pair = self._parent_pair(parents, target, ranges)
             a, b = (parameters_to_vector(self.agents[i].networks.parameters()) for i in pair)
             rate_x = cfg.recombination_rate
             if cfg.crossover_mode == "related" and not ev.related(self.roots, int(pair[0]), int(pair[1])):
@@ -520,7 +526,7 @@ class EMOS(PGMORL):
         MOPPO's iterations are num_envs * steps_per_iteration vector steps; ``global_step`` counts the
         real env steps among them (a vector step right after an episode end only resets that sub-env).
         """
-        return self.warmup_iterations * self.pop_size * self.num_envs * self.steps_per_iteration
+        return warmup_steps(self.warmup_iterations, self.pop_size, self.num_envs, self.steps_per_iteration)
 
     def _train_agent(self, i: int) -> None:
         """One MOPPO iteration of member ``i`` with its own normalizer moments (swapped in and out of the env).

@@ -7,7 +7,10 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from morl_baselines.common.pareto import batched_pareto_dominates
 from morl_baselines.common.performance_indicators import hypervolume
+
+from emos_plugin.selection import annealed_weight
 
 
 def novelty(evaluations: np.ndarray, k: int, neighbours: np.ndarray | None = None) -> np.ndarray:
@@ -37,11 +40,7 @@ def novelty(evaluations: np.ndarray, k: int, neighbours: np.ndarray | None = Non
     return out
 
 
-def novelty_weight(global_step: int, total_timesteps: int, scale: float = 0.8) -> float:
-    """Adaptive novelty weight omega = scale * exp(-global_step / total_timesteps) (4.3)."""
-    if total_timesteps <= 0:
-        raise ValueError(f"total_timesteps must be > 0; got {total_timesteps}")
-    return float(scale * np.exp(-global_step / total_timesteps))
+novelty_weight = annealed_weight  # adaptive novelty weight omega = scale * exp(-global_step / total_timesteps) (4.3)
 
 
 def fitness(evaluations: np.ndarray, novelty: np.ndarray, weight: float) -> np.ndarray:
@@ -171,7 +170,7 @@ def dominated_by(point: np.ndarray, others: np.ndarray) -> bool:
     """True when some row of ``others`` Pareto-dominates ``point`` (>= everywhere, > somewhere): a destroyed child."""
     p = np.asarray(point, dtype=np.float64)
     o = np.asarray(others, dtype=np.float64).reshape(-1, p.shape[0])
-    return bool(np.any(np.all(o >= p, axis=1) & np.any(o > p, axis=1)))
+    return bool(np.any(batched_pareto_dominates(o, p)))
 
 
 def replaceable(evaluations: np.ndarray) -> np.ndarray:

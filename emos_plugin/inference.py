@@ -68,8 +68,7 @@ def uncertainty_choice(evaluations: np.ndarray, target: np.ndarray, alpha: float
     ``alpha`` in [0, 1] weights uncertainty (variance across objectives) against regret; alpha = 1
     picks the most balanced member, alpha = 0 the lowest regret.
     """
-    score = -(1.0 - alpha) * sel.regret(evaluations, target) - alpha * sel.uncertainty(evaluations)
-    return int(np.argmax(score))
+    return int(np.argmax(sel.weighted_scores(evaluations, target, alpha)))
 
 
 def critic_choice(values: np.ndarray, weights: np.ndarray) -> int:

@@ -41,11 +41,15 @@ def episode_uncertainty(episode_returns: np.ndarray) -> np.ndarray:
     return np.var(r, axis=1).mean(axis=1)
 
 
-def exploration_weight(global_step: int, total_timesteps: int, scale: float = 0.8) -> float:
-    """Exploration weight alpha = scale * exp(-global_step / total_timesteps) (thesis 4.2); beta = 1 - alpha."""
+def annealed_weight(global_step: int, total_timesteps: int, scale: float = 0.8) -> float:
+    """scale * exp(-global_step / total_timesteps): the exploration weight alpha (4.2; beta = 1 - alpha) and the
+    adaptive novelty weight omega (4.3, ``evolution.novelty_weight``)."""
     if total_timesteps <= 0:
         raise ValueError(f"total_timesteps must be > 0; got {total_timesteps}")
     return float(scale * np.exp(-global_step / total_timesteps))
+
+
+exploration_weight = annealed_weight  # alpha of 4.2
 
 
 def objective_ranges(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -61,6 +65,21 @@ def rescale(points: np.ndarray, ranges: tuple[np.ndarray, np.ndarray]) -> np.nda
     return (np.asarray(points, dtype=np.float64) - low) / span
 
 
+def weighted_scores(
+    evaluations: np.ndarray, reference: np.ndarray, alpha: float, uncertainties: np.ndarray | None = None
+) -> np.ndarray:
+    """Score S = -R(e, r) * (1 - alpha) - U * alpha of each policy for a given alpha in [0, 1] (thesis 4.2); shape (P,).
+
+    ``uncertainties`` replaces U(e) = Var(e) when given (for example :func:`episode_uncertainty`).
+    Evaluations and reference are taken as given (rescale both with :func:`rescale` for the common scale).
+    """
+    if not 0.0 <= alpha <= 1.0:
+        raise ValueError(f"alpha must lie in [0, 1]; got {alpha!r}")
+    e, r = np.asarray(evaluations, dtype=np.float64), np.asarray(reference, dtype=np.float64)
+    u = uncertainty(e) if uncertainties is None else np.asarray(uncertainties, dtype=np.float64)
+    return -regret(e, r) * (1.0 - alpha) - u * alpha
+
+
 def selection_scores(
     evaluations: np.ndarray,
     reference: np.ndarray,
@@ -68,21 +87,10 @@ def selection_scores(
     total_timesteps: int,
     scale: float = 0.8,
     uncertainties: np.ndarray | None = None,
-    ranges: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
-    """Score S = -R * beta - U * alpha of each policy (thesis 4.2, score equation); shape (P,).
-
-    ``uncertainties`` replaces U(e) when given (for example :func:`episode_uncertainty`). With
-    ``ranges`` (:func:`objective_ranges`), evaluations and reference are rescaled by them before R
-    and U(e) are taken, so no objective dominates the score by its units.
-    """
-    alpha = exploration_weight(global_step, total_timesteps, scale)
-    beta = 1.0 - alpha
-    e, r = np.asarray(evaluations, dtype=np.float64), np.asarray(reference, dtype=np.float64)
-    if ranges is not None:
-        e, r = rescale(e, ranges), rescale(r, ranges)
-    u = uncertainty(e) if uncertainties is None else np.asarray(uncertainties, dtype=np.float64)
-    return -regret(e, r) * beta - u * alpha
+    """Score S = -R * beta - U * alpha of each policy with alpha = :func:`exploration_weight` (thesis 4.2,
+    score equation); shape (P,). ``uncertainties`` replaces U(e) when given (:func:`episode_uncertainty`)."""
+    return weighted_scores(evaluations, reference, exploration_weight(global_step, total_timesteps, scale), uncertainties)
 
 
 def select_policies(scores: np.ndarray, strategy: str = "worst", n: int = 1) -> np.ndarray:

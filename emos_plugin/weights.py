@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from morl_baselines.common.pareto import batched_pareto_dominates
 from morl_baselines.common.weights import equally_spaced_weights
 from morl_baselines.multi_policy.pgmorl.pgmorl import generate_weights
 
@@ -41,7 +42,7 @@ def largest_gap(front: np.ndarray) -> tuple[int, int] | None:
     p = np.asarray(front, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 2:
         raise ValueError(f"front must be an (N, 2) array; got shape {p.shape}")
-    keep = [i for i in range(len(p)) if not any(np.all(p[j] >= p[i]) and np.any(p[j] > p[i]) for j in range(len(p)))]
+    keep = [i for i in range(len(p)) if not np.any(batched_pareto_dominates(p, p[i]))]
     keep = sorted(dict.fromkeys(keep), key=lambda i: (p[i, 0], -p[i, 1]))
     uniq = [i for k, i in enumerate(keep) if k == 0 or not np.array_equal(p[i], p[keep[k - 1]])]
     if len(uniq) < 2:

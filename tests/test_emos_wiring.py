@@ -81,7 +81,8 @@ def test_scale_aware_selection_does_not_always_pick_the_most_unbalanced():
     ideal = evals.max(axis=0)
     raw = sel.selection_scores(evals, ideal, 200, 100, 0.8)
     assert int(np.argmin(raw)) == 0 == int(np.argmax(np.abs(evals[:, 0] - evals[:, 1])))  # the thesis form
-    scaled = sel.selection_scores(evals, ideal, 200, 100, 0.8, ranges=sel.objective_ranges(evals))
+    ranges = sel.objective_ranges(evals)
+    scaled = sel.selection_scores(sel.rescale(evals, ranges), sel.rescale(ideal, ranges), 200, 100, 0.8)
     # by hand: alpha = 0.8 e^-2 = 0.10827; on [0, 1]^2 member 2 is (0.2, 0.2): R = 0.8 sqrt(2) = 1.13137,
     # U = 0, S = -0.89173 * 1.13137 = -1.00888; member 0 is (1, 0): R = 1, U = 0.25, S = -0.91880
     assert scaled[2] == pytest.approx(-1.00888, abs=1e-4) and scaled[0] == pytest.approx(-0.91880, abs=1e-4)
