@@ -155,7 +155,7 @@ class EMOS(PGMORL):
             backend: "inline" (this process; the default for workers = 1), "process" (spawned local
                 processes; the default for workers > 1) or "ray" (Ray actors). Parallel backends need
                 ``member_normalizers`` and give the same result for the same seed whatever ``workers`` is
-                (their random streams are drawn per iteration; "inline" keeps one stream for the run).
+                (their random streams are drawn per iteration; "inline" keeps one stream per learner for the run).
             address: Ray cluster address for backend "ray" (default: a local Ray instance).
             **emos_kwargs: fields of :class:`EMOSConfig` (pop_size is PGMORL's argument above).
         """

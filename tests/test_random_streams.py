@@ -120,3 +120,17 @@ def test_emos_evaluates_with_sampled_actions_when_asked(fresh):
         np.testing.assert_array_equal(agent.episode_returns[[1, 3]], expected)
         other = evaluate_networks(nets, agent.env_id, stats, 2, agent.gamma, seed, deterministic=not det, members=[1, 3])
         assert not np.array_equal(agent.episode_returns[[1, 3]], other)
+
+
+@pytest.mark.slow
+def test_sampled_evaluations_are_the_same_with_one_or_two_worker_processes():
+    runs = []
+    for workers, backend in ((1, "process"), (2, None)):
+        agent = EMOS("mo-hopper-2d-v4", seed=3, member_normalizers=True, deterministic_eval=False, workers=workers,
+                     backend=backend, **SMALL)
+        agent.train(agent.warmup_steps_needed() + 2 * 2 * agent.num_envs * agent.steps_per_iteration, ref_point=REF)
+        runs.append(agent)
+    one, two = runs
+    assert two.generation == 2
+    np.testing.assert_array_equal(one.episode_returns, two.episode_returns)
+    np.testing.assert_array_equal(np.array(one.archive.evaluations), np.array(two.archive.evaluations))
