@@ -50,6 +50,12 @@ def check_moppo_batch(num_envs: int, steps_per_iteration: int, num_minibatches: 
                          f"which would be 0); got {num_minibatches}")
 
 
+def warmup_steps(warmup_iterations: int, pop_size: int, num_envs: int, steps_per_iteration: int) -> int:
+    """Upper bound of the warm-up's environment steps: warmup_iterations x pop_size x num_envs x steps_per_iteration
+    (every member trains ``warmup_iterations`` MOPPO iterations of num_envs x steps_per_iteration vector steps)."""
+    return int(warmup_iterations) * int(pop_size) * int(num_envs) * int(steps_per_iteration)
+
+
 @dataclass(frozen=True)
 class EMOSConfig:
     """EMOS hyperparameters. The thesis's values (Table 6.1) where the thesis sets them; the
@@ -131,7 +137,9 @@ class EMOSConfig:
             env steps to ``total_timesteps``; True charges the evaluation env steps too: the schedules
             (exploration and novelty weights) and the stop use training + evaluation steps, so a run
             ends with fewer training steps (its last evaluation may pass the total).
-        deterministic_eval: evaluate with the mean action (True) or a sampled action (False).
+        deterministic_eval: evaluate with the mean action (True) or a sampled action (False; member i's
+            actions come from a generator of (evaluation seed, i), so its returns do not depend on the
+            other members evaluated with it nor on how they are split over workers).
     """
 
     pop_size: int = 4
@@ -208,15 +216,17 @@ class EMOSConfig:
 
 # Named configurations. "default" is EMOSConfig's defaults. "thesis" is the thesis's operators and
 # Table 6.1 (shared normalizers, MOPPO's fixed reset seed, raw regret from the reference point,
-# random update weights, crossover of any parents, children on their parent's weight), with the
-# thesis code's bugs fixed (offspring are inserted, evaluation uses the training statistics).
+# random update weights, crossover of any parents, children on the replaced member's weight, no
+# fine-tune, the child replaces the argmin of the fitness over P outside the parents as Algorithm 3
+# writes it, even a member just updated), with the thesis code's bugs fixed (offspring are inserted,
+# evaluation uses the training statistics).
 # "independent" is the scientific control: the default's training (shared normalizers, fresh starts,
 # own weights) of every member in turn, without selection or evolution.
 PRESETS: dict[str, dict[str, Any]] = {
     "default": {},
     "thesis": {"regret_reference": "ref_point", "selection_scale": "raw", "weight_strategy": "random",
                "member_normalizers": False, "fresh_starts": False, "crossover_mode": "any",
-               "child_weight": "slot", "child_finetune_iterations": 0},
+               "child_weight": "slot", "child_finetune_iterations": 0, "protect_updated": False},
     "independent": {"evolution": False, "weight_strategy": "keep", "child_finetune_iterations": 0,
                     "num_updates": "pop_size"},
 }

@@ -18,16 +18,16 @@ from morl_baselines.common.evaluation import log_all_multi_policy_metrics
 from morl_baselines.common.performance_indicators import sparsity
 from morl_baselines.multi_policy.pgmorl.pgmorl import PGMORL
 from morl_baselines.single_policy.ser.mo_ppo import MOPPO
-from torch.nn.utils import parameters_to_vector, vector_to_parameters
+from torch.nn.utils import parameters_to_vector
 from tqdm.auto import tqdm
 
 from emos_plugin import evolution as ev
 from emos_plugin import persistence
 from emos_plugin import selection as sel
-from emos_plugin.config import EMOSConfig, check_moppo_batch, preset_config
+from emos_plugin.config import EMOSConfig, check_moppo_batch, preset_config, warmup_steps
 from emos_plugin.evaluation import act, evaluate_networks
 from emos_plugin.normalization import NormalizerState, ObservationStats
-from emos_plugin.seeding import EVAL_SEEDS, SEED_SPACE, TRAIN_SEEDS, derived_seed
+from emos_plugin.seeding import EVAL_SEEDS, SEED_SPACE, TRAIN_SEEDS, derived_seed, learner_generators
 from emos_plugin.weights import candidate_weights, gap_weight, least_covered_weight, warmup_weights
 from emos_plugin.workers import EnvStepCounter, EvalTask, TrainTask, WorkerSpec, check_parallel, counted_steps, \
     eval_tasks, make_pool, merge_evaluations
@@ -155,7 +155,7 @@ class EMOS(PGMORL):
             backend: "inline" (this process; the default for workers = 1), "process" (spawned local
                 processes; the default for workers > 1) or "ray" (Ray actors). Parallel backends need
                 ``member_normalizers`` and give the same result for the same seed whatever ``workers`` is
-                (their random streams are drawn per iteration; "inline" keeps one stream for the run).
+                (their random streams are drawn per iteration; "inline" keeps one stream per learner for the run).
             address: Ray cluster address for backend "ray" (default: a local Ray instance).
             **emos_kwargs: fields of :class:`EMOSConfig` (pop_size is PGMORL's argument above).
         """
@@ -212,8 +212,13 @@ class EMOS(PGMORL):
                 clip_vloss, max_grad_norm, norm_adv, target_kl, gae, gae_lambda, device, group,
             )
         self.env.envs = [EnvStepCounter(e) for e in self.env.envs]  # global_step counts real env steps
+        # np_random (PGMORL's, from the seed) feeds EMOS's operators only; each learner shuffles with its own
+        for agent, rng in zip(self.agents, learner_generators(seed, pop_size)):
+            agent.np_random = rng
         self.delta_weight = delta_weight
-        self.predictor = None  # PGMORL's prediction model is not used by EMOS (thesis 4.1)
+        # PGMORL's performance buffer and prediction model are not used by EMOS (thesis 4.1); its __init__ builds
+        # them unconditionally (small and empty), so they are only dropped here
+        self.predictor = self.population = None
         self.origin = origin
         for agent, w in zip(self.agents, warmup_weights(pop_size, self.reward_dim)):
             self._set_weight(agent, w)
@@ -276,9 +281,22 @@ class EMOS(PGMORL):
         return persistence.load_checkpoint(path, cls, **overrides)
 
     # ----------------------------------------------------------------- evaluation
+    @property
+    def normalizers(self) -> List[NormalizerState]:
+        """Each member's normalizer moments (:meth:`member_normalizer`): with ``member_normalizers`` its own,
+        else a copy of the population's shared statistics as they are now (never stale; writes to it are dropped)."""
+        if self.config.member_normalizers:
+            return self._normalizers
+        shared = NormalizerState.capture(self.env)
+        return [shared.copy() for _ in range(len(self.agents))]
+
+    @normalizers.setter
+    def normalizers(self, value: List[NormalizerState]) -> None:
+        self._normalizers = list(value)
+
     def member_normalizer(self, i: int) -> NormalizerState:
-        """Normalizer moments member ``i`` trains with: its own, or the population's shared ones."""
-        return self.normalizers[i] if self.config.member_normalizers else NormalizerState.capture(self.env)
+        """Normalizer moments member ``i`` trains with: its own, or the population's shared ones (the training env's)."""
+        return self._normalizers[i] if self.config.member_normalizers else NormalizerState.capture(self.env)
 
     def member_obs_stats(self, i: int) -> ObservationStats:
         """Frozen observation statistics member ``i`` is evaluated with (its own training statistics)."""
@@ -315,10 +333,10 @@ class EMOS(PGMORL):
         E, det = self.config.num_eval_episodes, self.config.deterministic_eval
         if self._pool is None:
             returns, lengths = evaluate_networks([self.agents[i].networks for i in members], self.env_id, stats, E,
-                                                 self.gamma, seed, det, return_lengths=True)
+                                                 self.gamma, seed, det, return_lengths=True, members=members)
         else:
             parts = eval_tasks([self.agents[i].networks.state_dict() for i in members], stats, E, self.workers,
-                               self.gamma, seed, det)
+                               self.gamma, seed, det, members)
             returns, lengths = merge_evaluations(parts, self._pool.map("evaluate", [t for _, t in parts]),
                                                  len(members), E, self.reward_dim)
         self.eval_steps += int(lengths.sum())
@@ -335,11 +353,13 @@ class EMOS(PGMORL):
         return self.evaluations[members]
 
     # ----------------------------------------------------------------- selection & evolution
+    def _stack_ranges(self) -> tuple:
+        """Objective (low, span) over the population's evaluations and the archive's."""
+        return sel.objective_ranges(np.vstack([self.evaluations, *self.archive.evaluations]))
+
     def _ranges(self) -> Optional[tuple]:
         """Objective ranges of selection and gaps: over the archive and the population ("range"), else None."""
-        if self.config.selection_scale != "range":
-            return None
-        return sel.objective_ranges(np.vstack([self.evaluations, *self.archive.evaluations]))
+        return self._stack_ranges() if self.config.selection_scale == "range" else None
 
     def _regret_reference(self, ref_point: np.ndarray) -> np.ndarray:
         if self.config.regret_reference == "ideal":
@@ -362,12 +382,13 @@ class EMOS(PGMORL):
                 "regret": sel.regret(e, r), "uncertainty": unc,
                 "alpha": sel.exploration_weight(self.budget_used, T, cfg.exploration_scale)}
 
-    def gap_target(self) -> Optional[tuple]:
+    def gap_target(self, ranges: Optional[tuple] = None) -> Optional[tuple]:
         """(weight, gap end points) of the front's largest gap on the selection scale; None without a gap.
 
         Two objectives: the weight normal to the largest gap between neighbouring archive points
-        (:func:`emos_plugin.weights.gap_weight`). More: the candidate weight farthest from every
-        member's weight (:func:`emos_plugin.weights.least_covered_weight`), end points None.
+        (:func:`emos_plugin.weights.gap_weight`), on ``ranges`` (default: those of the population and
+        archive, :meth:`_stack_ranges`). More: the candidate weight farthest from every member's weight
+        (:func:`emos_plugin.weights.least_covered_weight`), end points None.
         """
         front = np.asarray(self.archive.evaluations, dtype=np.float64)
         if self.reward_dim != 2:
@@ -375,8 +396,7 @@ class EMOS(PGMORL):
             return least_covered_weight(candidate_weights(self.delta_weight, self.reward_dim), members), None
         if len(front) < 2:
             return None
-        ranges = self._ranges() or sel.objective_ranges(np.vstack([self.evaluations, front]))
-        found = gap_weight(sel.rescale(front, ranges))
+        found = gap_weight(sel.rescale(front, ranges if ranges is not None else self._stack_ranges()))
         if found is None:
             return None
         w, (i, j) = found
@@ -392,24 +412,17 @@ class EMOS(PGMORL):
         scale (each objective over its range in the archive and population), else on raw returns.
         """
         cfg = self.config
-        ranges = sel.objective_ranges(np.vstack([self.evaluations, *self.archive.evaluations])) \
-            if cfg.fitness_scale == "range" else None
+        ranges = self._stack_ranges() if cfg.fitness_scale == "range" else None
         scale = (lambda x: np.asarray(x, dtype=np.float64)) if ranges is None else (lambda x: sel.rescale(x, ranges))
         e = scale(self.evaluations)
-        if cfg.novelty_neighbours == "population":
-            nov = ev.novelty(e, cfg.novelty_k)
-        else:
-            pool = list(self.archive.evaluations)
-            if cfg.novelty_neighbours == "both":
-                pool += list(self.evaluations)
-            nov = ev.novelty(e, cfg.novelty_k, scale(np.array(pool)))
+        nov = self._novelty(scale)
         omega = ev.novelty_weight(self.budget_used, total_timesteps, cfg.novelty_scale) if cfg.adaptive_novelty \
             else cfg.novelty_weight
         self.novelty_values, self.omega = nov, omega
         self.fitness_values = ev.fitness(e, nov, omega)
         # the adaptive mutation rate base / (1 + fitness) keeps the thesis's raw-return fitness
         self.mutation_fitness = self.fitness_values if ranges is None else \
-            ev.fitness(self.evaluations, ev.novelty(self.evaluations, cfg.novelty_k), omega)
+            ev.fitness(self.evaluations, self._novelty(lambda x: np.asarray(x, dtype=np.float64)), omega)
         if cfg.fitness_mode == "hv-contribution":
             if self.ref_point is None:
                 raise ValueError("fitness_mode='hv-contribution' needs the reference point of train()")
@@ -417,18 +430,30 @@ class EMOS(PGMORL):
             self.fitness_values = ev.contribution_ranks(self.hv_contributions, self.fitness_values)
         return self.fitness_values
 
+    def _novelty(self, scale: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+        """Novelty (4.3) of the members among the ``novelty_neighbours`` pool, every point mapped by ``scale``."""
+        cfg = self.config
+        e = scale(self.evaluations)
+        if cfg.novelty_neighbours == "population":
+            return ev.novelty(e, cfg.novelty_k)
+        pool = list(self.archive.evaluations)
+        if cfg.novelty_neighbours == "both":
+            pool += list(self.evaluations)
+        return ev.novelty(e, cfg.novelty_k, scale(np.array(pool)))
+
     def _mutation_fitness(self) -> np.ndarray:
         """Raw-return fitness of the members for the adaptive mutation rate (``fitness_values`` on raw returns)."""
         f = getattr(self, "mutation_fitness", None)
         return self.fitness_values if f is None or len(f) != len(self.fitness_values) else f
 
-    def _parent_pair(self, parents: np.ndarray, target: Optional[tuple]) -> np.ndarray:
-        """The two parents of a child, the one its parameters (and statistics) mainly come from first."""
+    def _parent_pair(self, parents: np.ndarray, target: Optional[tuple], ranges: Optional[tuple]) -> np.ndarray:
+        """The two parents of a child, the one its parameters (and statistics) mainly come from first
+        (nearest to the gap's middle on ``ranges``, the selection's, when given)."""
         rng = self.np_random
         pair = parents[:2] if self.config.num_parents == 2 else rng.choice(parents, size=2, replace=False)
         if target is not None and target[1] is not None:
             mid = (np.asarray(target[1][0]) + np.asarray(target[1][1])) / 2.0
-            ranges = self._ranges() or sel.objective_ranges(np.vstack([self.evaluations, *target[1]]))
+            ranges = ranges or sel.objective_ranges(np.vstack([self.evaluations, *target[1]]))
             d = np.linalg.norm(sel.rescale(self.evaluations[pair], ranges) - sel.rescale(mid, ranges), axis=1)
             pair = pair[np.argsort(d, kind="stable")]
         return np.asarray(pair)
@@ -458,10 +483,12 @@ class EMOS(PGMORL):
             exclude = np.union1d(exclude, np.flatnonzero(~ev.replaceable(self.evaluations)))
             n = min(n, self.pop_size - len(exclude))
         replaced = ev.select_weakest(self.fitness_values, exclude, n) if n > 0 else np.array([], dtype=int)
-        target = self.gap_target() if cfg.child_weight == "gap" else None
+        stack = self._stack_ranges()  # the evaluations do not change during the step: one range for all uses
+        ranges = stack if cfg.selection_scale == "range" else None
+        target = self.gap_target(stack) if cfg.child_weight == "gap" else None
         step = EvolutionStep(parents, replaced, [], [], [], [], [], [])
         for slot in replaced:
-            pair = self._parent_pair(parents, target)
+            pair = self._parent_pair(parents, target, ranges)
             a, b = (parameters_to_vector(self.agents[i].networks.parameters()) for i in pair)
             rate_x = cfg.recombination_rate
             if cfg.crossover_mode == "related" and not ev.related(self.roots, int(pair[0]), int(pair[1])):
@@ -477,10 +504,10 @@ class EMOS(PGMORL):
             child = ev.mutate(child, rate, rng)
             source = int(pair[0] if info["clone_of"] is None else pair[info["clone_of"]])
             target_agent = self.agents[slot]
-            with th.no_grad():
-                vector_to_parameters(child, target_agent.networks.parameters())
+            ev.write_parameters(child, target_agent.networks.parameters())
             target_agent.optimizer = th.optim.Adam(target_agent.networks.parameters(), lr=self.learning_rate, eps=1e-5)
-            self.normalizers[slot] = self.normalizers[source].copy()
+            if cfg.member_normalizers:
+                self.normalizers[slot] = self.normalizers[source].copy()
             self.roots[slot] = self.roots[source]
             if target is not None:
                 self._set_weight(target_agent, target[0])
@@ -499,7 +526,7 @@ class EMOS(PGMORL):
         MOPPO's iterations are num_envs * steps_per_iteration vector steps; ``global_step`` counts the
         real env steps among them (a vector step right after an episode end only resets that sub-env).
         """
-        return self.warmup_iterations * self.pop_size * self.num_envs * self.steps_per_iteration
+        return warmup_steps(self.warmup_iterations, self.pop_size, self.num_envs, self.steps_per_iteration)
 
     def _train_agent(self, i: int) -> None:
         """One MOPPO iteration of member ``i`` with its own normalizer moments (swapped in and out of the env).
@@ -798,18 +825,19 @@ class EMOS(PGMORL):
         """What makes member ``i`` (parameters, optimizer, weight, normalizer moments, origin, evaluation)."""
         agent = self.agents[i]
         return {"params": parameters_to_vector(agent.networks.parameters()).detach().clone(),
-                "optimizer": agent.optimizer, "weight": agent.np_weights.copy(), "normalizer": self.normalizers[i].copy(),
+                "optimizer": agent.optimizer, "weight": agent.np_weights.copy(), "normalizer": self.member_normalizer(i).copy(),
                 "root": int(self.roots[i]), "evaluation": self.evaluations[i].copy(),
                 "episodes": self.episode_returns[i].copy(), "eval_seed": int(self.eval_seeds[i])}
 
     def _restore_member(self, i: int, state: dict) -> None:
         """Put member ``i`` back to ``state`` of :meth:`_member_state` (a rejected child's slot)."""
         agent = self.agents[i]
-        with th.no_grad():
-            vector_to_parameters(state["params"], agent.networks.parameters())
+        ev.write_parameters(state["params"], agent.networks.parameters())
         agent.optimizer = state["optimizer"]
         self._set_weight(agent, state["weight"])
-        self.normalizers[i], self.roots[i] = state["normalizer"], state["root"]
+        if self.config.member_normalizers:  # shared statistics are the env's, not a member's
+            self._normalizers[i] = state["normalizer"]
+        self.roots[i] = state["root"]
         self.evaluations[i], self.episode_returns[i] = state["evaluation"], state["episodes"]
         self.eval_seeds[i] = state["eval_seed"]
 
