@@ -24,8 +24,9 @@ from tqdm.auto import tqdm
 from emos_plugin import evolution as ev
 from emos_plugin import persistence
 from emos_plugin import selection as sel
-from emos_plugin.config import EMOSConfig, check_moppo_batch, preset_config
+from emos_plugin.config import EMOSConfig, preset_config
 from emos_plugin.evaluation import act, evaluate_networks
+from emos_plugin.learner import LearnerConfig, LearnerNet, build_learner, configure_env, learner_for, raw_from_scaled
 from emos_plugin.normalization import NormalizerState, ObservationStats
 from emos_plugin.seeding import EVAL_SEEDS, SEED_SPACE, TRAIN_SEEDS, derived_seed
 from emos_plugin.weights import candidate_weights, gap_weight, least_covered_weight, warmup_weights
@@ -34,6 +35,8 @@ from emos_plugin.workers import EnvStepCounter, EvalTask, TrainTask, WorkerSpec,
 
 logger = logging.getLogger(__name__)
 SUPPORTED_REWARD_DIMS = (2, 3)
+WARMUP_RANGE = (1, 80)  # derived warm-up iterations per member (PGMORL's 80 at most)
+EVOLUTIONARY_RANGE = (1, 20)  # derived iterations per generation (PGMORL's 20 at most)
 _SEED_SPACE, _TRAIN_SEEDS, _EVAL_SEEDS = SEED_SPACE, TRAIN_SEEDS, EVAL_SEEDS
 
 
@@ -95,11 +98,11 @@ class EMOS(PGMORL):
         self,
         env_id: str,
         origin: Optional[np.ndarray] = None,
-        num_envs: int = 4,
+        num_envs: Optional[int] = None,
         pop_size: int = 4,
-        warmup_iterations: int = 80,
-        steps_per_iteration: int = 2048,
-        evolutionary_iterations: int = 20,
+        warmup_iterations: Optional[int] = None,
+        steps_per_iteration: Optional[int] = None,
+        evolutionary_iterations: Optional[int] = None,
         num_weight_candidates: int = 7,
         num_performance_buffer: int = 100,
         performance_buffer_size: int = 2,
@@ -114,23 +117,24 @@ class EMOS(PGMORL):
         wandb_entity: Optional[str] = None,
         seed: Optional[int] = None,
         log: bool = True,
-        net_arch: List = [64, 64],
-        num_minibatches: int = 32,
-        update_epochs: int = 10,
-        learning_rate: float = 3e-4,
-        anneal_lr: bool = False,
-        clip_coef: float = 0.2,
-        ent_coef: float = 0.0,
-        vf_coef: float = 0.5,
-        clip_vloss: bool = True,
-        max_grad_norm: float = 0.5,
-        norm_adv: bool = True,
+        net_arch: Optional[List[int]] = None,
+        num_minibatches: Optional[int] = None,
+        update_epochs: Optional[int] = None,
+        learning_rate: Optional[float] = None,
+        anneal_lr: Optional[bool] = None,
+        clip_coef: Optional[float] = None,
+        ent_coef: Optional[float] = None,
+        vf_coef: Optional[float] = None,
+        clip_vloss: Optional[bool] = None,
+        max_grad_norm: Optional[float] = None,
+        norm_adv: Optional[bool] = None,
         target_kl: Optional[float] = None,
-        gae: bool = True,
-        gae_lambda: float = 0.95,
+        gae: Optional[bool] = None,
+        gae_lambda: Optional[float] = None,
         device: Union[th.device, str] = "cpu",
         group: Optional[str] = None,
         *,
+        learner: Union[LearnerConfig, dict, None] = None,
         wandb_mode: Optional[str] = None,
         wandb_dir: Optional[str] = None,
         wandb_tags: Optional[List[str]] = None,
@@ -143,7 +147,17 @@ class EMOS(PGMORL):
     ):
         """Builds the population. Raises ``ValueError`` on bad input before anything is trained or logged.
 
+        PGMORL's MOPPO arguments (``num_envs``, ``steps_per_iteration``, ``net_arch``, ``num_minibatches``,
+        ``update_epochs``, ``learning_rate``, ``anneal_lr``, ``clip_coef``, ``ent_coef``, ``vf_coef``,
+        ``clip_vloss``, ``max_grad_norm``, ``norm_adv``, ``target_kl``, ``gae``, ``gae_lambda``) are fields
+        of the learner: None (the default) takes the learner's value, a given value always wins.
+        ``warmup_iterations`` / ``evolutionary_iterations`` left at None are derived from the budget
+        by :meth:`train` (:meth:`schedule`); a given value is always kept.
+
         Args (beyond PGMORL's):
+            learner: the base learner, a :class:`emos_plugin.learner.LearnerConfig` (complete) or a dict
+                of its fields on top of the env's entry of :data:`emos_plugin.learner.LEARNER_PRESETS`
+                (default: that entry, else morl-baselines' MOPPO values).
             wandb_mode: "online", "offline" or "disabled"; default: ``$WANDB_MODE`` or "offline".
             wandb_dir: folder of the wandb run files (default: wandb's, ./wandb).
             wandb_tags: tags of the wandb run.
@@ -168,12 +182,17 @@ class EMOS(PGMORL):
         self.backend = check_parallel(workers, backend, address, self.config.member_normalizers)
         self.workers, self.address = int(workers), address
         self._pool = None
-        for name, value in (("num_envs", num_envs), ("steps_per_iteration", steps_per_iteration),
-                            ("warmup_iterations", warmup_iterations), ("evolutionary_iterations", evolutionary_iterations),
-                            ("num_minibatches", num_minibatches), ("update_epochs", update_epochs)):
-            if int(value) != value or value < 1:
-                raise ValueError(f"{name} must be an integer >= 1; got {value!r}")
-        check_moppo_batch(num_envs, steps_per_iteration, num_minibatches)
+        for name, value in (("warmup_iterations", warmup_iterations), ("evolutionary_iterations", evolutionary_iterations)):
+            if value is not None and (isinstance(value, bool) or int(value) != value or value < 1):
+                raise ValueError(f"{name} must be an integer >= 1 (or None: derived from the budget); got {value!r}")
+        self.learner = learner_for(
+            env_id, learner, num_envs=num_envs, steps_per_iteration=steps_per_iteration, net_arch=net_arch,
+            num_minibatches=num_minibatches, update_epochs=update_epochs, learning_rate=learning_rate,
+            anneal_lr=anneal_lr, clip_coef=clip_coef, ent_coef=ent_coef, vf_coef=vf_coef, clip_vloss=clip_vloss,
+            max_grad_norm=max_grad_norm, norm_adv=norm_adv, target_kl=target_kl, gae=gae, gae_lambda=gae_lambda)
+        self._schedule_given = (warmup_iterations, evolutionary_iterations)
+        self._eval_gamma = float(gamma)
+        lrn = self.learner
         if not 0.0 < gamma <= 1.0:
             raise ValueError(f"gamma must lie in (0, 1]; got {gamma!r}")
         if not 0.0 < delta_weight <= 1.0:
@@ -203,15 +222,32 @@ class EMOS(PGMORL):
         # PGMORL's __init__ gives agent i the weight generate_weights(delta_weight)[i]; a grid fine
         # enough for pop_size rows keeps it valid, the warm-up weights are set right after.
         init_delta = min(delta_weight, 1.0 / pop_size)
+        # PGMORL builds the env and its learners at the training discount; evaluation uses ``gamma``.
+        train_gamma = lrn.training_gamma(gamma)
         with contextlib.redirect_stdout(io.StringIO()):
             super().__init__(
-                env_id, origin, num_envs, pop_size, warmup_iterations, steps_per_iteration, evolutionary_iterations,
-                num_weight_candidates, num_performance_buffer, performance_buffer_size, min_weight, max_weight,
-                init_delta, sparsity_coef, None, gamma, project_name, experiment_name, wandb_entity, seed, log,
-                net_arch, num_minibatches, update_epochs, learning_rate, anneal_lr, clip_coef, ent_coef, vf_coef,
-                clip_vloss, max_grad_norm, norm_adv, target_kl, gae, gae_lambda, device, group,
+                env_id, origin, lrn.num_envs, pop_size, warmup_iterations or 1, lrn.steps_per_iteration,
+                evolutionary_iterations or 1, num_weight_candidates, num_performance_buffer, performance_buffer_size,
+                min_weight, max_weight, init_delta, sparsity_coef, None, train_gamma, project_name, experiment_name,
+                wandb_entity, seed, log, list(lrn.actor_hidden), lrn.num_minibatches, lrn.update_epochs,
+                lrn.learning_rate, lrn.anneal_lr, lrn.clip_coef, lrn.ent_coef, lrn.vf_coef, lrn.clip_vloss,
+                lrn.max_grad_norm, lrn.norm_adv, lrn.target_kl, lrn.gae, lrn.gae_lambda, device, group,
             )
+        self.gamma, self.train_gamma = float(gamma), train_gamma
+        configure_env(self.env, lrn)
         self.env.envs = [EnvStepCounter(e) for e in self.env.envs]  # global_step counts real env steps
+        # PGMORL's MOPPONets are kept when the learner's networks are MOPPONet's own (the same random draws)
+        if lrn.default_network():
+            nets = [a.networks for a in self.agents]
+            with th.no_grad():
+                for net in nets:
+                    net.actor_logstd.fill_(float(lrn.log_std_init))
+        else:
+            nets = [LearnerNet(self.observation_shape, self.action_space.shape, self.reward_dim, lrn).to(self.device)
+                    for _ in range(pop_size)]
+        self.networks = nets
+        self.agents = [build_learner(i, nets[i], a.np_weights, self.env, lrn, train_gamma, self.log, self.device,
+                                     self.seed, self.np_random) for i, a in enumerate(self.agents)]
         self.delta_weight = delta_weight
         self.predictor = None  # PGMORL's prediction model is not used by EMOS (thesis 4.1)
         self.origin = origin
@@ -236,7 +272,10 @@ class EMOS(PGMORL):
     def get_config(self) -> dict:
         """PGMORL's configuration plus EMOS's own (logged to wandb)."""
         conf = super().get_config()
+        conf["gamma"] = self._eval_gamma
         conf.update({f"emos_{k}": v for k, v in self.config.to_dict().items()})
+        conf.update({f"learner_{k}": v for k, v in self.learner.to_dict().items()})
+        conf["learner_training_gamma"] = self.learner.training_gamma(self._eval_gamma)
         conf.update({"emos_workers": self.workers, "emos_backend": self.backend})
         return conf
 
@@ -282,12 +321,12 @@ class EMOS(PGMORL):
 
     def member_obs_stats(self, i: int) -> ObservationStats:
         """Frozen observation statistics member ``i`` is evaluated with (its own training statistics)."""
-        return self.member_normalizer(i).obs_stats()
+        return self.learner.obs_stats(self.member_normalizer(i))
 
     def obs_stats(self) -> ObservationStats:
         """Frozen copy of the observation statistics currently in the training env (the shared ones without
         ``member_normalizers``; with it, those of the member trained last)."""
-        return NormalizerState.capture(self.env).obs_stats()
+        return self.learner.obs_stats(NormalizerState.capture(self.env))
 
     @property
     def budget_used(self) -> int:
@@ -310,7 +349,7 @@ class EMOS(PGMORL):
         members = list(range(len(self.agents))) if members is None else list(members)
         t0 = time.perf_counter()
         norms = [self.member_normalizer(i) for i in members]
-        stats = [n.obs_stats() for n in norms]
+        stats = [self.learner.obs_stats(n) for n in norms]
         seed = self._next_eval_seed()
         E, det = self.config.num_eval_episodes, self.config.deterministic_eval
         if self._pool is None:
@@ -368,6 +407,8 @@ class EMOS(PGMORL):
         Two objectives: the weight normal to the largest gap between neighbouring archive points
         (:func:`emos_plugin.weights.gap_weight`). More: the candidate weight farthest from every
         member's weight (:func:`emos_plugin.weights.least_covered_weight`), end points None.
+        Under the learner's ``scalarization="raw"`` the gap's normal is handed over as a weight on raw
+        returns (:func:`emos_plugin.learner.raw_from_scaled`).
         """
         front = np.asarray(self.archive.evaluations, dtype=np.float64)
         if self.reward_dim != 2:
@@ -380,6 +421,8 @@ class EMOS(PGMORL):
         if found is None:
             return None
         w, (i, j) = found
+        if self.learner.scalarization == "raw":
+            w = raw_from_scaled(w, ranges[1])
         return w, (front[i], front[j])
 
     def compute_fitness(self, total_timesteps: int) -> np.ndarray:
@@ -498,8 +541,26 @@ class EMOS(PGMORL):
 
         MOPPO's iterations are num_envs * steps_per_iteration vector steps; ``global_step`` counts the
         real env steps among them (a vector step right after an episode end only resets that sub-env).
+        With a derived warm-up (``warmup_iterations=None``) before :meth:`train`: that of one iteration
+        per member, the smallest budget that runs.
         """
         return self.warmup_iterations * self.pop_size * self.num_envs * self.steps_per_iteration
+
+    def schedule(self, total_timesteps: int) -> tuple[int, int]:
+        """(warm-up iterations per member, evolutionary iterations per generation) for a budget.
+
+        Given values are kept. Otherwise, the warm-up is a third of the budget, at most PGMORL's 80
+        iterations and at least 1: ``clip(total_timesteps // (3 * pop_size * batch), 1, 80)`` (the
+        benchmark's 1M-step protocol: 10 iterations); a generation's iterations are a quarter of the
+        warm-up's, ``clip(warmup // 4, 1, 20)`` (PGMORL's 80 / 20; the protocol's 10 / 2).
+        """
+        warmup, evo = self._schedule_given
+        batch = self.num_envs * self.steps_per_iteration
+        if warmup is None:
+            warmup = int(np.clip(int(total_timesteps) // (3 * self.pop_size * batch), WARMUP_RANGE[0], WARMUP_RANGE[1]))
+        if evo is None:
+            evo = int(np.clip(warmup // 4, EVOLUTIONARY_RANGE[0], EVOLUTIONARY_RANGE[1]))
+        return int(warmup), int(evo)
 
     def _train_agent(self, i: int) -> None:
         """One MOPPO iteration of member ``i`` with its own normalizer moments (swapped in and out of the env).
@@ -568,14 +629,8 @@ class EMOS(PGMORL):
         self.normalizers[members[-1]].apply(self.env)  # as after the last member's update in this process
 
     def _worker_spec(self) -> WorkerSpec:
-        a0 = self.agents[0]
-        moppo = dict(steps_per_iteration=self.steps_per_iteration, num_minibatches=a0.num_minibatches,
-                     update_epochs=self.update_epochs, learning_rate=self.learning_rate, anneal_lr=self.anneal_lr,
-                     clip_coef=self.clip_coef, ent_coef=self.ent_coef, vf_coef=self.vf_coef,
-                     clip_vloss=self.clip_vloss, max_grad_norm=self.max_grad_norm, norm_adv=self.norm_adv,
-                     target_kl=self.target_kl, gae=self.gae, gae_lambda=self.gae_lambda)
-        return WorkerSpec(self.env_id, self.num_envs, self.seed, self.gamma, getattr(self, "experiment_name", "EMOS"),
-                          tuple(self.net_arch), self.config.fresh_starts, bool(self.log), moppo)
+        return WorkerSpec(self.env_id, self.seed, self.train_gamma, getattr(self, "experiment_name", "EMOS"),
+                          self.config.fresh_starts, bool(self.log), self.learner.to_dict())
 
     def env_steps(self) -> int:
         """Real environment steps taken by the training sub-environments of this process since construction."""
@@ -641,6 +696,8 @@ class EMOS(PGMORL):
         """
         if ref_point is None:
             raise ValueError("ref_point is required (length = reward dimension)")
+        if isinstance(total_timesteps, (int, np.integer)) and not isinstance(total_timesteps, bool):
+            self.warmup_iterations, self.evolutionary_iterations = self.schedule(total_timesteps)
         ref = self.check_train_args(total_timesteps, ref_point)
         if eval_env is not None and eval_env.spec is not None and eval_env.spec.id != self.env_id:
             raise ValueError(f"eval_env must be an instance of {self.env_id}; got {eval_env.spec.id}")

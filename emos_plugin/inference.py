@@ -217,7 +217,7 @@ class Population:
         scale = NormalizerState.capture(agent.env).reward_scale()
         if members == "population":
             norms = [agent.member_normalizer(i) for i in range(len(agent.agents))]
-            ms = [Member(a.networks, n.obs_stats(), np.asarray(e, dtype=np.float64),
+            ms = [Member(a.networks, agent.member_obs_stats(i), np.asarray(e, dtype=np.float64),
                          np.asarray(a.np_weights, dtype=np.float64), f"member {i}", n.reward_scale())
                   for i, (a, e, n) in enumerate(zip(agent.agents, agent.evaluations, norms))]
         else:

@@ -47,6 +47,7 @@ import numpy as np
 import torch as th
 from morl_baselines.single_policy.ser.mo_ppo import MOPPONet
 
+from emos_plugin.learner import LearnerConfig, LearnerNet, split_legacy
 from emos_plugin.normalization import NormalizerState, ObservationStats
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -55,16 +56,19 @@ if TYPE_CHECKING:  # pragma: no cover
 logger = logging.getLogger(__name__)
 
 CHECKPOINT_FORMAT = "emos-plugin/checkpoint"
-FORMAT_VERSION = 2  # 2: per-member normalizers, origins, evaluation seeds, children, preset, step counters
+FORMAT_VERSION = 3  # 2: per-member normalizers, origins, evaluation seeds, children, preset, step counters;
+# 3: init_args holds the learner configuration (``learner``) instead of PGMORL's MOPPO arguments
 LATEST = "latest.pt"
 PathLike = Union[str, os.PathLike]
 _VERSIONED = ("emos-plugin", "morl-baselines", "mo-gymnasium", "gymnasium", "torch", "numpy", "mujoco")
-# Constructor arguments whose change makes a checkpoint unusable for a given EMOS instance.
-_STRUCTURAL = ("env_id", "pop_size", "num_envs", "net_arch", "steps_per_iteration")
+# Constructor arguments (learner fields as learner.NAME) whose change makes a checkpoint unusable for a run.
+_STRUCTURAL = ("env_id", "pop_size", "learner.num_envs", "learner.actor_hidden", "learner.critic_hidden",
+               "learner.steps_per_iteration")
 SEAL_KEY = "seal"
 SEAL_VERSION = 1  # schema of the seal (digest) around the payload; the payload's own is FORMAT_VERSION
 # Entries not compared with the reference structure: informational, or filled with defaults by torch.
-_UNCHECKED = ("versions", "timings", "members[*].optimizer.param_groups")
+# init_args is checked by _check_fits (sizes) and the constructor (values); older files hold PGMORL's arguments.
+_UNCHECKED = ("versions", "timings", "members[*].optimizer.param_groups", "init_args.*")
 
 
 class CheckpointError(ValueError):
@@ -144,22 +148,29 @@ def restore_random_states(generator: np.random.Generator, states: dict) -> None:
 
 # --------------------------------------------------------------------------- EMOS <-> plain dict
 def init_args(agent: "EMOS") -> dict:
-    """PGMORL constructor arguments of ``agent`` as plain values (everything but logging/display)."""
-    a0 = agent.agents[0]
+    """Constructor arguments of ``agent`` as plain values (everything but logging/display); the learner's
+    settings are its ``learner`` (:meth:`LearnerConfig.to_dict`), warm-up / generation lengths as given
+    (None: derived from the budget)."""
+    warmup, evolutionary = getattr(agent, "_schedule_given", (agent.warmup_iterations, agent.evolutionary_iterations))
     return {
-        "env_id": agent.env_id, "origin": np.asarray(agent.origin, dtype=float).tolist(), "num_envs": agent.num_envs,
-        "pop_size": agent.pop_size, "warmup_iterations": agent.warmup_iterations,
-        "steps_per_iteration": agent.steps_per_iteration, "evolutionary_iterations": agent.evolutionary_iterations,
+        "env_id": agent.env_id, "origin": np.asarray(agent.origin, dtype=float).tolist(),
+        "pop_size": agent.pop_size, "warmup_iterations": warmup, "evolutionary_iterations": evolutionary,
         "num_weight_candidates": agent.num_weight_candidates, "num_performance_buffer": agent.num_performance_buffer,
         "performance_buffer_size": agent.performance_buffer_size, "min_weight": agent.min_weight,
         "max_weight": agent.max_weight, "delta_weight": agent.delta_weight, "sparsity_coef": agent.sparsity_coef,
-        "gamma": agent.gamma, "seed": agent.seed, "net_arch": list(agent.net_arch),
-        "num_minibatches": a0.num_minibatches, "update_epochs": agent.update_epochs,
-        "learning_rate": agent.learning_rate, "anneal_lr": agent.anneal_lr, "clip_coef": agent.clip_coef,
-        "ent_coef": agent.ent_coef, "vf_coef": agent.vf_coef, "clip_vloss": agent.clip_vloss,
-        "max_grad_norm": agent.max_grad_norm, "norm_adv": agent.norm_adv, "target_kl": agent.target_kl,
-        "gae": agent.gae, "gae_lambda": agent.gae_lambda, "device": str(agent.device),
+        "gamma": agent.gamma, "seed": agent.seed, "device": str(agent.device), "learner": agent.learner.to_dict(),
     }
+
+
+def checkpoint_learner(ckpt: dict) -> LearnerConfig:
+    """The learner a checkpoint was trained with; checkpoints without one (written before LearnerConfig)
+    get their PGMORL-style arguments mapped onto it, the rest at today's defaults."""
+    return split_legacy(ckpt["init_args"])[1]
+
+
+def _comparable(args: dict) -> dict:
+    rest, learner = split_legacy(args)
+    return {**rest, **{f"learner.{k}": v for k, v in learner.to_dict().items()}}
 
 
 def package_versions(names: tuple[str, ...] = _VERSIONED) -> dict:
@@ -216,7 +227,7 @@ def state_dict(agent: "EMOS") -> dict:
 
 def _network(ckpt: dict, state: dict) -> MOPPONet:
     sp = ckpt["spaces"]
-    net = MOPPONet(tuple(sp["obs_shape"]), tuple(sp["action_shape"]), sp["reward_dim"], list(ckpt["init_args"]["net_arch"]))
+    net = LearnerNet(tuple(sp["obs_shape"]), tuple(sp["action_shape"]), sp["reward_dim"], checkpoint_learner(ckpt))
     net.load_state_dict(state)
     return net
 
@@ -241,14 +252,16 @@ def member_networks(ckpt: dict) -> list[MOPPONet]:
 
 def pooled_obs_stats(ckpt: dict) -> ObservationStats:
     """Pooled training observation statistics of a checkpoint's training env (the same pooling as ``EMOS.obs_stats``)."""
-    return NormalizerState.from_list(ckpt["env_statistics"]).obs_stats()
+    return checkpoint_learner(ckpt).obs_stats(NormalizerState.from_list(ckpt["env_statistics"]))
 
 
 def member_obs_stats(ckpt: dict) -> list[ObservationStats]:
     """Each member's own frozen observation statistics (the shared ones for a run without member normalizers)."""
     own = bool(ckpt["emos_config"].get("member_normalizers", False))
-    return [NormalizerState.from_list(m["normalization"]).obs_stats() if own and "normalization" in m
-            else pooled_obs_stats(ckpt) for m in ckpt["members"]]
+    learner = checkpoint_learner(ckpt)
+    shared = NormalizerState.from_list(ckpt["env_statistics"])
+    return [learner.obs_stats(NormalizerState.from_list(m["normalization"]) if own and "normalization" in m else shared)
+            for m in ckpt["members"]]
 
 
 def _check_fits(agent: "EMOS", ckpt: dict) -> None:
@@ -261,7 +274,7 @@ def _check_fits(agent: "EMOS", ckpt: dict) -> None:
         if not isinstance(ckpt.get(key), dict):
             raise CheckpointError(f"checkpoint key {key} is missing" if key not in ckpt else
                                   f"checkpoint key {key}: expected a dict, found {_kind(ckpt[key])}")
-    mine, theirs = init_args(agent), ckpt["init_args"]
+    mine, theirs = _comparable(init_args(agent)), _comparable(ckpt["init_args"])
     bad = [k for k in _STRUCTURAL if mine.get(k) != theirs.get(k)]
     if bad:
         raise CheckpointError("checkpoint does not fit this EMOS instance: " +
@@ -663,7 +676,8 @@ def load_checkpoint(path: PathLike, cls: type, **overrides: Any) -> "EMOS":
     if dropped:
         logger.warning("ignoring EMOS parameters unknown to this version: %s", sorted(dropped))
     # Checkpoints written before presets existed ran what is now the "thesis" preset.
-    kwargs = {**ckpt["init_args"], "log": False, "preset": ckpt.get("preset", "thesis"), **config, **overrides}
+    rest, learner = split_legacy(ckpt["init_args"])  # a checkpoint without a learner: its arguments map onto one
+    kwargs = {**rest, "learner": learner, "log": False, "preset": ckpt.get("preset", "thesis"), **config, **overrides}
     kwargs["origin"] = np.asarray(kwargs.get("origin"), dtype=np.float64) if kwargs.get("origin") is not None else None
     try:
         agent = cls(**kwargs)

@@ -27,7 +27,6 @@ from typing import Any, Optional
 from urllib.parse import urlparse
 
 import gymnasium as gym
-import mo_gymnasium as mo_gym
 import numpy as np
 import torch as th
 
@@ -107,17 +106,21 @@ class EvalTask:
 
 @dataclass(frozen=True)
 class WorkerSpec:
-    """What every worker builds once: the vector env (PGMORL's ``make_env``) and a MOPPO learner."""
+    """What every worker builds once: the vector env (PGMORL's ``make_env``) and a MOPPO learner, both
+    from the run's learner configuration (:meth:`emos_plugin.learner.LearnerConfig.to_dict`)."""
 
     env_id: str
-    num_envs: int
     seed: Optional[int]
-    gamma: float
+    gamma: float  # the training discount (LearnerConfig.training_gamma)
     experiment_name: str
-    net_arch: tuple
     fresh_starts: bool
     log: bool
-    moppo: dict  # MOPPO constructor keywords (steps_per_iteration, num_minibatches, learning_rate, ...)
+    learner: dict
+
+    @property
+    def num_envs(self) -> int:
+        """Training sub-environments per worker (the learner's)."""
+        return int(self.learner["num_envs"])
 
 
 @contextlib.contextmanager
@@ -140,20 +143,19 @@ class MemberWorker:
     """One worker: a vector env and a MOPPO learner that takes on any member's state for a task."""
 
     def __init__(self, spec: WorkerSpec):
-        from morl_baselines.single_policy.ser.mo_ppo import MOPPO, MOPPONet, make_env
+        from emos_plugin.learner import LearnerConfig, LearnerNet, build_learner, make_vector_env
 
         self.spec = spec
-        base = spec.seed if spec.seed is not None else 0
-        self.env = mo_gym.wrappers.vector.MOSyncVectorEnv(
-            [make_env(spec.env_id, base + i, i, spec.experiment_name, spec.gamma) for i in range(spec.num_envs)])
+        learner = LearnerConfig.from_dict(spec.learner)
+        self.env = make_vector_env(spec.env_id, spec.seed, learner, spec.gamma, spec.experiment_name)
         self.env.envs = [EnvStepCounter(e) for e in self.env.envs]
         obs_shape = self.env.single_observation_space.shape
         action_shape = self.env.single_action_space.shape
         self.reward_dim = self.env.envs[0].unwrapped.reward_space.shape[0]
-        self._net = lambda: MOPPONet(obs_shape, action_shape, self.reward_dim, list(spec.net_arch))
-        self.agent = MOPPO(0, self._net(), np.full(self.reward_dim, 1.0 / self.reward_dim, dtype=np.float32),
-                           self.env, log=spec.log, gamma=spec.gamma, device="cpu", seed=spec.seed,
-                           rng=np.random.default_rng(spec.seed), **spec.moppo)
+        self._net = lambda: LearnerNet(obs_shape, action_shape, self.reward_dim, learner)
+        self.agent = build_learner(0, self._net(), np.full(self.reward_dim, 1.0 / self.reward_dim, dtype=np.float32),
+                                   self.env, learner, spec.gamma, spec.log, "cpu", spec.seed,
+                                   np.random.default_rng(spec.seed))
         self._eval_nets: list = []
 
     def train(self, task: TrainTask) -> TrainResult:
@@ -162,9 +164,7 @@ class MemberWorker:
         agent.id = task.member
         agent.networks.load_state_dict(task.network)
         agent.optimizer.load_state_dict(task.optimizer)
-        w = np.asarray(task.weight, dtype=np.float32)
-        agent.change_weights(w)
-        agent.np_weights = w
+        agent.change_weights(np.asarray(task.weight, dtype=np.float32))  # nominal weight (ConfiguredMOPPO)
         NormalizerState.from_list(task.normalizer).apply(self.env)
         before = counted_steps(self.env)
         rows: Optional[list] = [] if spec.log else None

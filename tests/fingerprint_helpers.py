@@ -1,0 +1,30 @@
+"""Fingerprint of a short fixed-seed run: sha256 of every member's network parameters and of the evaluations."""
+
+import hashlib
+
+import numpy as np
+
+from emos_plugin import EMOS
+
+# The fixed run: 2 warm-up iterations and 2 generations of 3 members on 2 x 64-step iterations (mo-hopper-2d-v4).
+RUN = dict(pop_size=3, num_envs=2, steps_per_iteration=64, num_minibatches=4, update_epochs=2,
+           warmup_iterations=2, evolutionary_iterations=1, num_eval_episodes=2, seed=3, log=False,
+           progress_bar=False)
+ENV = "mo-hopper-2d-v4"
+
+
+def run_fingerprint(preset: str = "default", **overrides) -> dict:
+    """{"parameters": sha256, "evaluations": sha256} of the fixed run's final members and evaluations."""
+    agent = EMOS(ENV, preset=preset, **{**RUN, **overrides})
+    batch = agent.num_envs * agent.steps_per_iteration
+    agent.train(agent.warmup_steps_needed() + 2 * batch * 2, ref_point=np.array([-100.0, -100.0]))
+    params = hashlib.sha256()
+    for a in agent.agents:
+        for name, t in a.networks.state_dict().items():
+            params.update(name.encode())
+            params.update(t.detach().cpu().numpy().astype(np.float32).tobytes())
+    evals = hashlib.sha256()
+    evals.update(np.asarray(agent.evaluations, dtype=np.float64).tobytes())
+    for e in agent.archive.evaluations:
+        evals.update(np.asarray(e, dtype=np.float64).tobytes())
+    return {"parameters": params.hexdigest(), "evaluations": evals.hexdigest()}

@@ -1,0 +1,28 @@
+"""The default run is pinned: a short fixed-seed run's final networks and evaluations against committed hashes.
+
+tests/fingerprints.json holds the sha256 of the run of tests/fingerprint_helpers.py (default preset and the
+independent control); a change of the training path that alters either must update it and say why.
+"""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from fingerprint_helpers import run_fingerprint
+
+EXPECTED = json.loads((Path(__file__).parent / "fingerprints.json").read_text())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("preset", ["default", "independent"])
+def test_fixed_seed_run_matches_its_fingerprint(preset):
+    assert run_fingerprint(preset) == EXPECTED[preset]
+
+
+@pytest.mark.slow
+def test_fingerprint_sees_a_learner_change():
+    # the fingerprint can fail: another learner setting gives other networks and evaluations
+    changed = run_fingerprint("default", learner={"log_std_init": -0.5})
+    assert changed["parameters"] != EXPECTED["default"]["parameters"]
+    assert changed["evaluations"] != EXPECTED["default"]["evaluations"]
