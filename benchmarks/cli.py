@@ -202,7 +202,8 @@ def add_tune_parser(sub: argparse._SubParsersAction) -> None:
                                    "study (trials a killed run left running are failed and retried). At the end the "
                                    "best parameters are printed and written as the runner variant "
                                    "emos@tuned-ENV (configs/tuned.toml).")
-    p.add_argument("--algo", default="emos", choices=["emos"], help="algorithm to tune (EMOS)")
+    p.add_argument("--algo", default="emos", choices=["emos", "moppo-indep"],
+                   help="algorithm to tune: EMOS, or its control moppo-indep (the learner: its variant serves both)")
     p.add_argument("--env", required=True, metavar="ENV_ID", help="continuous-action MO-Gymnasium env id")
     p.add_argument("--trials", type=_positive(int), default=None,
                    help="(required unless --report) trials to have done (complete, pruned or failed), counting those already in the study; with several workers up to workers - 1 more")
@@ -213,7 +214,8 @@ def add_tune_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--study-name", default=None, help="default: ALGO-ENV-BUDGET[-PRESET]")
     p.add_argument("--sampler", choices=["tpe", "grid"], default="tpe",
                    help="tpe (Bayesian optimisation) or grid (the space file's grid values)")
-    p.add_argument("--space", default=None, metavar="FILE", help="search-space TOML (default: configs/tune_space.toml)")
+    p.add_argument("--space", default=None, metavar="FILE",
+                   help="search-space TOML (default: configs/tune_space.toml; for moppo-indep configs/tune_space_learner.toml)")
     p.add_argument("--preset", default=None, help="hyperparameter preset of configs/algorithms.toml (e.g. laptop)")
     p.add_argument("--seed", type=int, default=0, help="seed of every trial's run and of the sampler")
     p.add_argument("--workers", type=_positive(int), default=1,
@@ -238,7 +240,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
     from benchmarks import tune
     from benchmarks.provenance import code_version
-    from benchmarks.space import grid_space, load_space
+    from benchmarks.space import LEARNER_SPACE, grid_space, load_space
 
     optuna.logging.disable_default_handler()  # Optuna's trial lines go through this CLI's logging, once
     optuna.logging.enable_propagation()
@@ -247,7 +249,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
         raise ValueError("tune needs a budget: --steps S or --minutes M")
     if args.trials is None and not args.report:
         raise ValueError("tune needs --trials N (or --report)")
-    space = load_space(args.space, args.algo)
+    space = load_space(args.space or (LEARNER_SPACE if args.algo == "moppo-indep" else None), args.algo)
     if args.sampler == "grid":
         grid_space(space)
     base = resolve_algo(args.algo, args.preset)
@@ -268,10 +270,14 @@ def cmd_tune(args: argparse.Namespace) -> int:
         study = tune.run_study(args.storage, name, objective, settings, args.trials, args.workers, args.startup_trials)
     print(tune.best_text(study))
     if any(t.state.name == "COMPLETE" for t in study.trials):
-        variant = args.variant or f"tuned-{args.env}"
+        # the control's tuned learner is a variant of EMOS too (tuning the control favours no operator)
+        learner = args.algo == "moppo-indep"
+        variant = args.variant or (f"learner-{args.env}" if learner else f"tuned-{args.env}")
+        bases = ["moppo-indep", "emos"] if learner else args.algo
         path = tune.write_variant(study, variant, args.storage, args.command_line,
-                                  Path(args.variant_file) if args.variant_file else tune.TUNED_FILE, args.algo)
-        print(f"\nbest parameters written as --algos {args.algo}@{variant} to {path}")
+                                  Path(args.variant_file) if args.variant_file else tune.TUNED_FILE, bases)
+        names = " ".join(f"{b}@{variant}" for b in ([bases] if isinstance(bases, str) else bases))
+        print(f"\nbest parameters written as --algos {names} to {path}")
     if args.report_dir:
         print(f"report: {tune.write_report(study, Path(args.report_dir))}")
     return 0

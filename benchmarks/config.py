@@ -109,6 +109,11 @@ def tuned_variants(config_dir: Path | None = None, defined: dict | None = None) 
     return variants
 
 
+def variant_bases(base: str | list[str]) -> list[str]:
+    """The base algorithms of a variant: its ``base`` (one name, or a list for a variant shared by several)."""
+    return [base] if isinstance(base, str) else list(base)
+
+
 def resolve_algo(name: str, preset: str | None = None, overrides: dict | None = None,
                  config_dir: Path | None = None) -> AlgoSpec:
     """Resolve an algorithm name of :mod:`benchmarks.registry` or ``BASE@VARIANT`` into an :class:`AlgoSpec`."""
@@ -126,7 +131,7 @@ def resolve_algo(name: str, preset: str | None = None, overrides: dict | None = 
         if variant not in variants:
             raise ValueError(f"unknown variant {variant!r} of {base!r} in --algos; known variants: {sorted(variants)}")
         vparams = dict(variants[variant])
-        if vparams.pop("base", base) != base:
+        if base not in variant_bases(vparams.pop("base", base)):
             raise ValueError(f"variant {variant!r} is defined for another base algorithm than {base!r}")
     if preset is not None and preset not in cfg.get("presets", {}):
         raise ValueError(f"unknown --preset {preset!r}; known: {sorted(cfg.get('presets', {}))}")
@@ -251,10 +256,14 @@ def _check_moppo_values(spec: AlgoSpec) -> None:
     value = {k: spec.params.get(k, defaults.get(k)) for k in ("num_envs", "steps_per_iteration", "num_minibatches")}
     try:
         if _SAME_KEYS_AS.get(spec.algo, spec.algo) == "emos":
+            from emos_plugin.learner import LEGACY_ARGS, learner_for
+
             config_keys = {f.name for f in fields(EMOSConfig)}
             EMOSConfig(**{"pop_size": spec.params.get("pop_size", defaults["pop_size"]),
                           **{k: v for k, v in spec.params.items() if k in config_keys}})
-        check_moppo_batch(**value)
+            learner_for("", spec.params.get("learner"), **{k: spec.params.get(k) for k in LEGACY_ARGS})
+        else:
+            check_moppo_batch(**value)
     except (TypeError, ValueError) as err:
         raise ValueError(f"{spec.key}: {err}") from None
 

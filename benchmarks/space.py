@@ -1,7 +1,9 @@
 """Search spaces of ``python -m benchmarks tune``: a TOML file of EMOS parameters, parsed and checked.
 
 Each ``[params.NAME]`` table is one parameter of EMOS (a constructor argument or an
-:class:`emos_plugin.config.EMOSConfig` field, the keys ``--set emos.NAME=...`` accepts)::
+:class:`emos_plugin.config.EMOSConfig` field, the keys ``--set emos.NAME=...`` accepts), or a field of
+its learner as ``learner.FIELD`` (:class:`emos_plugin.learner.LearnerConfig`; network widths as strings
+of comma-separated integers, e.g. ``"256,256"``)::
 
     [params.recombination_rate]
     type = "float"          # "float", "int" or "categorical"
@@ -18,6 +20,7 @@ Each ``[params.NAME]`` table is one parameter of EMOS (a constructor argument or
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import tomllib
 from dataclasses import asdict, dataclass
@@ -27,6 +30,7 @@ from typing import Any
 from benchmarks.config import CONFIG_DIR
 
 DEFAULT_SPACE = CONFIG_DIR / "tune_space.toml"
+LEARNER_SPACE = CONFIG_DIR / "tune_space_learner.toml"  # the learner, tuned on the control moppo-indep
 TYPES = ("float", "int", "categorical")
 _KEYS = {"float": {"type", "low", "high", "log", "grid"}, "int": {"type", "low", "high", "log", "step", "grid"},
          "categorical": {"type", "choices"}}
@@ -68,7 +72,13 @@ def _number(where: str, key: str, value: Any, integer: bool = False) -> float:
 def parse_param(name: str, table: Any, allowed: set[str], where: str) -> Param:
     """One ``[params.NAME]`` table -> :class:`Param`; ``ValueError`` naming the parameter and the problem."""
     where = f"{where}: parameter {name!r}"
-    if name not in allowed:
+    if name.startswith("learner.") and "learner" in allowed:
+        from emos_plugin.learner import LearnerConfig
+
+        fields = sorted(f.name for f in dataclasses.fields(LearnerConfig))
+        if name.split(".", 1)[1] not in fields:
+            raise ValueError(f"{where} is not a learner field; allowed: {', '.join(fields)}")
+    elif name not in allowed:
         raise ValueError(f"{where} is not an EMOS parameter; allowed: {', '.join(sorted(allowed))}")
     if not isinstance(table, dict):
         raise ValueError(f"{where} must be a table ([params.{name}]) with a type")
@@ -134,6 +144,27 @@ def load_space(path: str | Path | None = None, algo: str = "emos") -> list[Param
         raise ValueError(f"{where}: no parameters (add [params.NAME] tables)")
     allowed = allowed_keys(algo)["params"]
     return [parse_param(name, table, allowed, where) for name, table in tables.items()]
+
+
+WIDTH_FIELDS = ("actor_hidden", "critic_hidden")
+
+
+def nest_params(params: dict, base: dict | None = None) -> dict:
+    """A trial's values as constructor arguments: ``learner.FIELD`` values go into the ``learner`` table
+    (over ``base``'s), widths given as ``"256,256"`` become lists."""
+    out = dict(base or {})
+    learner = dict(out.get("learner") or {})
+    for name, value in params.items():
+        if not name.startswith("learner."):
+            out[name] = value
+            continue
+        field = name.split(".", 1)[1]
+        if field in WIDTH_FIELDS and isinstance(value, str):
+            value = [int(w) for w in value.split(",")]
+        learner[field] = value
+    if learner:
+        out["learner"] = learner
+    return out
 
 
 def grid_space(space: list[Param]) -> dict[str, list]:

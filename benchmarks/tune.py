@@ -21,7 +21,7 @@ from typing import Callable
 
 from benchmarks.config import CONFIG_DIR, AlgoSpec, EnvProtocol, resolve_algo, validate_spec
 from benchmarks.runner import RunTask, run_one
-from benchmarks.space import Param, grid_space, space_fingerprint
+from benchmarks.space import Param, grid_space, nest_params, space_fingerprint
 from emos_plugin import lifecycle
 
 logger = logging.getLogger(__name__)
@@ -48,7 +48,7 @@ class Objective:
 
     def task(self, params: dict) -> RunTask:
         """The benchmark run of ``params`` (checked as the runner's ``--set`` would be)."""
-        spec = replace(self.base, params={**self.base.params, **params})
+        spec = replace(self.base, params=nest_params(params, self.base.params))
         validate_spec(spec)
         return RunTask(algo=spec, env=self.env, seed=self.seed, steps=self.steps, minutes=self.minutes,
                        eval_every_steps=self.eval_every_steps, eval_every_seconds=self.eval_every_seconds,
@@ -382,22 +382,30 @@ def _toml_value(value) -> str:
         return repr(round(value, 6))
     if isinstance(value, int):
         return str(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
     return json.dumps(str(value))
 
 
-def write_variant(study, variant: str, url: str, command: str, path: Path = TUNED_FILE, base: str = "emos") -> Path:
-    """The best trial's parameters as ``[variants.VARIANT]`` of ``path`` (other variants of the file kept)."""
+def write_variant(study, variant: str, url: str, command: str, path: Path = TUNED_FILE,
+                  base: str | list[str] = "emos") -> Path:
+    """The best trial's parameters as ``[variants.VARIANT]`` of ``path`` (other variants of the file kept);
+    ``base`` is one algorithm or a list (a variant of each)."""
     best = study.best_trial
     settings = study.user_attrs.get("tune", {})
     blocks = read_variant_blocks(path)
     lines = [f"# tuned variant: {variant}",
              f"# study {study.study_name!r} in {url}: trial {best.number}, final hypervolume {best.value:.6g}",
              f"# budget {settings.get('budget')}, preset {settings.get('preset')}, seed {settings.get('seed')}, "
-             f"env {settings.get('env')}; use it with the same preset: --algos {base}@{variant}"
+             f"env {settings.get('env')}; use it with the same preset: --algos "
+             + " ".join(f"{b}@{variant}" for b in ([base] if isinstance(base, str) else base))
              + (f" --preset {settings['preset']}" if settings.get("preset") else ""),
              f"# command: {command}",
-             f"[variants.{variant}]", f'base = "{base}"']
-    lines += [f"{k} = {_toml_value(v)}" for k, v in best.params.items()]
+             f"[variants.{variant}]", f"base = {_toml_value(base)}"]
+    nested = nest_params(best.params)
+    lines += [f"{k} = {_toml_value(v)}" for k, v in nested.items() if k != "learner"]
+    if "learner" in nested:
+        lines.append("learner = { " + ", ".join(f"{k} = {_toml_value(v)}" for k, v in nested["learner"].items()) + " }")
     blocks[variant] = "\n".join(lines) + "\n"
     header = ("# Runner variants written by `python -m benchmarks tune` (the best trial of a study); loaded with\n"
               "# configs/algorithms.toml's [variants]. Re-running a study's report rewrites its block.\n")

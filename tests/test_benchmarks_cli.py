@@ -93,7 +93,7 @@ def test_set_keys_of_other_algorithms_are_checked_against_their_signatures(tmp_p
 
 
 def test_every_preset_and_variant_of_the_config_is_valid():
-    from benchmarks.config import load_toml, tuned_variants, validate_spec
+    from benchmarks.config import load_toml, tuned_variants, validate_spec, variant_bases
     from benchmarks.registry import algorithm_names
 
     cfg = load_toml("algorithms")
@@ -102,7 +102,8 @@ def test_every_preset_and_variant_of_the_config_is_valid():
         for algo in algorithm_names():
             validate_spec(resolve_algo(algo, preset))
         for variant, body in variants.items():
-            validate_spec(resolve_algo(f"{body['base']}@{variant}", preset))
+            for base in variant_bases(body["base"]):
+                validate_spec(resolve_algo(f"{base}@{variant}", preset))
 
 
 def test_results_folder_is_checked_before_any_run(tmp_path, capsys):

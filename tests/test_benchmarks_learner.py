@@ -1,0 +1,101 @@
+"""The learner in the benchmark: learner tables of algorithms.toml, the raw-scalarization variants, the
+learner search space of the control, and tuned learner variants that serve EMOS and the control."""
+
+from __future__ import annotations
+
+import shutil
+
+import optuna
+import pytest
+
+from benchmarks import tune
+from benchmarks.cli import main
+from benchmarks.config import CONFIG_DIR, parse_overrides, resolve_algo, validate_spec
+from benchmarks.runner import run_one
+from benchmarks.space import LEARNER_SPACE, grid_space, load_space, nest_params
+from tests.benchmark_helpers import tiny_env
+from tests.test_benchmarks_tune import FakeAdapter, fake_adapter  # noqa: F401 (fixture)
+
+optuna.logging.set_verbosity(optuna.logging.WARNING)
+ENV = "mo-hopper-2d-v4"
+
+
+@pytest.mark.parametrize("algo", ["emos", "moppo-indep"])
+def test_raw_scalarization_variant_reaches_the_learner(algo):
+    from emos_plugin.learner import learner_for
+
+    spec = resolve_algo(f"{algo}@raw-scalarization", "m1")
+    validate_spec(spec)
+    assert spec.params["learner"] == {"scalarization": "raw"}
+    assert learner_for(ENV, spec.params["learner"]).scalarization == "raw"
+    assert resolve_algo(algo, "m1").params.get("learner") is None  # the plain rows keep MOPPO's scalarization
+
+
+def test_the_variant_is_refused_for_an_algorithm_without_the_learner():
+    with pytest.raises(ValueError, match="variant 'raw-scalarization' is defined for another base algorithm than 'pgmorl'"):
+        resolve_algo("pgmorl@raw-scalarization")
+
+
+def test_learner_fields_from_set_are_checked_before_any_run():
+    over = parse_overrides(["emos.learner.scalarization=raw", "emos.learner.actor_hidden=[256, 256]"])
+    spec = resolve_algo("emos", "tiny", over)
+    validate_spec(spec, over)
+    assert spec.params["learner"] == {"scalarization": "raw", "actor_hidden": [256, 256]}
+    bad = parse_overrides(["emos.learner.activation=elu"])
+    with pytest.raises(ValueError, match=r"emos: activation must be one of \['tanh', 'relu'\]; got 'elu'"):
+        validate_spec(resolve_algo("emos", "tiny", bad), bad)
+    unknown = parse_overrides(["moppo-indep.learner.width=3"])
+    with pytest.raises(ValueError, match=r"moppo-indep: unknown learner field\(s\) \['width'\]"):
+        validate_spec(resolve_algo("moppo-indep", "tiny", unknown), unknown)
+
+
+def test_learner_space_is_valid_gridable_and_nests_into_the_learner(tmp_path):
+    space = load_space(LEARNER_SPACE, "moppo-indep")
+    names = {p.name for p in space}
+    assert {"learner.scalarization", "learner.actor_hidden", "learner.log_std_init", "learning_rate"} <= names
+    assert set(grid_space(space)) == names
+    params = nest_params({"learner.actor_hidden": "256,256", "learner.scalarization": "raw", "update_epochs": 20},
+                         {"preset": "independent", "learner": {"gamma": 0.98}})
+    assert params == {"preset": "independent", "update_epochs": 20,
+                      "learner": {"gamma": 0.98, "actor_hidden": [256, 256], "scalarization": "raw"}}
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[params."learner.width"]\ntype = "categorical"\nchoices = [1, 2]\n')
+    with pytest.raises(ValueError, match="'learner.width' is not a learner field; allowed: activation, actor_hidden"):
+        load_space(bad, "moppo-indep")
+
+
+def _learner_objective(tmp_path, steps=1000):
+    path = tmp_path / "space.toml"
+    path.write_text('[params."learner.scalarization"]\ntype = "categorical"\nchoices = ["normalized", "raw"]\n'
+                    '[params."learner.actor_hidden"]\ntype = "categorical"\nchoices = ["16,16", "32"]\n')
+    space = load_space(path, "moppo-indep")
+    return tune.Objective(base=resolve_algo("moppo-indep", "tiny"), env=tiny_env(ENV), space=tuple(space),
+                          steps=steps, eval_every_steps=steps // 5, run_fn=run_one, code={"tag": "test"}), space
+
+
+def test_tuned_learner_variant_serves_emos_and_the_control(tmp_path, fake_adapter):  # noqa: F811
+    objective, space = _learner_objective(tmp_path)
+    task = objective.task({"learner.scalarization": "raw", "learner.actor_hidden": "32"})
+    assert task.algo.params["learner"] == {"scalarization": "raw", "actor_hidden": [32]}
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    settings = tune.study_settings("moppo-indep", ENV, "steps1000", "tiny", 100, space, "tpe")
+    study = tune.run_study(url, "s", objective, settings, trials=3)
+    shutil.copy(CONFIG_DIR / "algorithms.toml", tmp_path / "algorithms.toml")
+    tune.write_variant(study, "learner-x", url, "cmd", tmp_path / "tuned.toml", ["moppo-indep", "emos"])
+    best = nest_params(study.best_params)["learner"]
+    for algo in ("moppo-indep", "emos"):
+        spec = resolve_algo(f"{algo}@learner-x", "tiny", config_dir=tmp_path)
+        validate_spec(spec)
+        assert spec.params["learner"] == best
+    assert "--algos moppo-indep@learner-x emos@learner-x" in (tmp_path / "tuned.toml").read_text()
+
+
+def test_tune_cli_takes_the_control_and_its_learner_space(tmp_path, capsys, fake_adapter):  # noqa: F811
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    assert main(["tune", "--algo", "moppo-indep", "--env", ENV, "--trials", "2", "--steps", "1000", "--preset", "tiny",
+                 "--storage", url, "--seed", "100", "--variant-file", str(tmp_path / "tuned.toml")]) == 0
+    study = optuna.load_study(study_name=f"moppo-indep-{ENV}-steps1000-tiny", storage=url)
+    assert {p.name for p in load_space(LEARNER_SPACE, "moppo-indep")} == set(study.trials[0].params)
+    text = (tmp_path / "tuned.toml").read_text()
+    assert f"[variants.learner-{ENV}]" in text and 'base = ["moppo-indep", "emos"]' in text and "learner = {" in text
+    assert f"--algos moppo-indep@learner-{ENV} emos@learner-{ENV}" in capsys.readouterr().out
