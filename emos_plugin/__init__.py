@@ -12,10 +12,11 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     from emos_plugin.config import EMOSConfig
     from emos_plugin.emos import EMOS, ArchivedPolicy, EvolutionStep
+    from emos_plugin.learner import LearnerConfig
 
 _HOME = {"EMOS": "emos_plugin.emos", "ArchivedPolicy": "emos_plugin.emos", "EvolutionStep": "emos_plugin.emos",
-         "EMOSConfig": "emos_plugin.config"}
-__all__ = ["EMOS", "EMOSConfig", "ArchivedPolicy", "EvolutionStep"]
+         "EMOSConfig": "emos_plugin.config", "LearnerConfig": "emos_plugin.learner"}
+__all__ = ["EMOS", "EMOSConfig", "LearnerConfig", "ArchivedPolicy", "EvolutionStep"]
 __version__ = "0.1.0"
 
 

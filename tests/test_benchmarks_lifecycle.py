@@ -149,7 +149,7 @@ SLOW_POOL = """
 import sys, time
 from emos_plugin.workers import ProcessPool, WorkerSpec
 import lifecycle_targets
-spec = WorkerSpec("mo-hopper-2d-v4", 1, 0, 0.99, "t", (8,), True, False, {"slow": lifecycle_targets.SlowToUnpickle()})
+spec = WorkerSpec("mo-hopper-2d-v4", 0, 0.99, "t", True, False, {"slow": lifecycle_targets.SlowToUnpickle()})
 pool = ProcessPool(spec, 1)
 pool._executor.submit(time.sleep, 60)
 time.sleep(120)
