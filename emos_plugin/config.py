@@ -50,6 +50,26 @@ def check_moppo_batch(num_envs: int, steps_per_iteration: int, num_minibatches: 
                          f"which would be 0); got {num_minibatches}")
 
 
+WARMUP_RANGE = (1, 80)  # derived warm-up iterations per member (PGMORL's 80 at most)
+EVOLUTIONARY_RANGE = (1, 20)  # derived iterations per generation (PGMORL's 20 at most)
+
+
+def budget_schedule(total_timesteps: int, pop_size: int, batch: int, warmup: int | None = None,
+                    evolutionary: int | None = None) -> tuple[int, int]:
+    """(warm-up iterations per member, MOPPO iterations per generation) for a budget of env steps.
+
+    Given values are kept. Otherwise the warm-up is a third of the budget, at most PGMORL's 80 and at
+    least 1 iteration per member: ``clip(total_timesteps // (3 * pop_size * batch), 1, 80)`` (the
+    benchmark's 1M-step protocol: 10); a generation's iterations are a quarter of the warm-up's,
+    ``clip(warmup // 4, 1, 20)`` (PGMORL's 80 / 20, the protocol's 10 / 2). ``batch``: env steps per iteration.
+    """
+    if warmup is None:
+        warmup = min(max(int(total_timesteps) // (3 * pop_size * batch), WARMUP_RANGE[0]), WARMUP_RANGE[1])
+    if evolutionary is None:
+        evolutionary = min(max(int(warmup) // 4, EVOLUTIONARY_RANGE[0]), EVOLUTIONARY_RANGE[1])
+    return int(warmup), int(evolutionary)
+
+
 @dataclass(frozen=True)
 class EMOSConfig:
     """EMOS hyperparameters. The thesis's values (Table 6.1) where the thesis sets them; the

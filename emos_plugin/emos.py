@@ -24,7 +24,7 @@ from tqdm.auto import tqdm
 from emos_plugin import evolution as ev
 from emos_plugin import persistence
 from emos_plugin import selection as sel
-from emos_plugin.config import EMOSConfig, preset_config
+from emos_plugin.config import EMOSConfig, budget_schedule, preset_config
 from emos_plugin.evaluation import act, evaluate_networks
 from emos_plugin.learner import LearnerConfig, LearnerNet, build_learner, configure_env, learner_for, raw_from_scaled
 from emos_plugin.normalization import NormalizerState, ObservationStats
@@ -35,8 +35,6 @@ from emos_plugin.workers import EnvStepCounter, EvalTask, TrainTask, WorkerSpec,
 
 logger = logging.getLogger(__name__)
 SUPPORTED_REWARD_DIMS = (2, 3)
-WARMUP_RANGE = (1, 80)  # derived warm-up iterations per member (PGMORL's 80 at most)
-EVOLUTIONARY_RANGE = (1, 20)  # derived iterations per generation (PGMORL's 20 at most)
 _SEED_SPACE, _TRAIN_SEEDS, _EVAL_SEEDS = SEED_SPACE, TRAIN_SEEDS, EVAL_SEEDS
 
 
@@ -547,20 +545,10 @@ class EMOS(PGMORL):
         return self.warmup_iterations * self.pop_size * self.num_envs * self.steps_per_iteration
 
     def schedule(self, total_timesteps: int) -> tuple[int, int]:
-        """(warm-up iterations per member, evolutionary iterations per generation) for a budget.
-
-        Given values are kept. Otherwise, the warm-up is a third of the budget, at most PGMORL's 80
-        iterations and at least 1: ``clip(total_timesteps // (3 * pop_size * batch), 1, 80)`` (the
-        benchmark's 1M-step protocol: 10 iterations); a generation's iterations are a quarter of the
-        warm-up's, ``clip(warmup // 4, 1, 20)`` (PGMORL's 80 / 20; the protocol's 10 / 2).
-        """
-        warmup, evo = self._schedule_given
-        batch = self.num_envs * self.steps_per_iteration
-        if warmup is None:
-            warmup = int(np.clip(int(total_timesteps) // (3 * self.pop_size * batch), WARMUP_RANGE[0], WARMUP_RANGE[1]))
-        if evo is None:
-            evo = int(np.clip(warmup // 4, EVOLUTIONARY_RANGE[0], EVOLUTIONARY_RANGE[1]))
-        return int(warmup), int(evo)
+        """(warm-up iterations per member, iterations per generation) for a budget: the given values, else
+        :func:`emos_plugin.config.budget_schedule`'s."""
+        return budget_schedule(total_timesteps, self.pop_size, self.num_envs * self.steps_per_iteration,
+                               *self._schedule_given)
 
     def _train_agent(self, i: int) -> None:
         """One MOPPO iteration of member ``i`` with its own normalizer moments (swapped in and out of the env).

@@ -94,7 +94,10 @@ def test_emos_variant_and_failure_is_recorded():
     # the record carries the resolved configuration (what the report compares under one label)
     from emos_plugin.config import EMOSConfig
 
-    assert rec["algo_summary"]["config"] == EMOSConfig(adaptive_mutation=False, adaptive_novelty=False).to_dict()
+    config = dict(rec["algo_summary"]["config"])
+    learner = config.pop("learner")
+    assert config == EMOSConfig(adaptive_mutation=False, adaptive_novelty=False).to_dict()
+    assert learner["scalarization"] == "normalized" and learner["num_envs"] == rec["task"]["algo"]["params"]["num_envs"]
     bad = run_one(task("emos", overrides={"emos": {"num_parents": 1}}))
     assert bad["status"] == "failed" and "num_parents" in bad["error"] and "Traceback" in bad["traceback"]
     small = run_one(task("emos", steps=100))

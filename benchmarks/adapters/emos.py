@@ -79,7 +79,7 @@ class EMOSAdapter(Adapter):
                 "children_accepted_share": a.children_accepted_share(),
                 "population": ev.tolist(), "population_range": np.ptp(ev, axis=0).tolist(),
                 "archive_size": len(a.archive.evaluations), "timings": dict(a.timings),
-                "config": a.config.to_dict()}
+                "config": {**a.config.to_dict(), "learner": a.learner.to_dict()}}
 
 
 @register("moppo-indep", "MOPPO-indep")
