@@ -1,7 +1,7 @@
 """The default run is pinned: a short fixed-seed run's final networks and evaluations against committed hashes.
 
-tests/fingerprints.json holds the sha256 of the run of tests/fingerprint_helpers.py (default preset and the
-independent control); a change of the training path that alters either must update it and say why.
+tests/fingerprints.json holds the sha256 of the run of tests/fingerprint_helpers.py (default preset, the
+independent control, and the default with member normalizers on two worker processes); a change of the training path that alters either must update it and say why.
 """
 
 import json
@@ -18,6 +18,13 @@ EXPECTED = json.loads((Path(__file__).parent / "fingerprints.json").read_text())
 @pytest.mark.parametrize("preset", ["default", "independent"])
 def test_fixed_seed_run_matches_its_fingerprint(preset):
     assert run_fingerprint(preset) == EXPECTED[preset]
+
+
+@pytest.mark.slow
+def test_worker_processes_match_their_fingerprint():
+    # the same run with each member's own normalizers on two spawned worker processes (MemberWorker's learner)
+    assert run_fingerprint("default", member_normalizers=True, workers=2, backend="process") == \
+        EXPECTED["default-process-2workers"]
 
 
 @pytest.mark.slow
