@@ -313,3 +313,18 @@ def test_checkpoint_stores_the_learner_and_old_checkpoints_load_with_todays_valu
                                                             update_epochs=1)
     assert P.checkpoint_learner(P.read_checkpoint(old)) == plain.learner
     assert len(P.member_networks(P.read_checkpoint(old))) == 3
+
+
+def test_a_copied_learner_keeps_its_configuration_and_nominal_weight():
+    import copy
+
+    cfg = L.LearnerConfig(num_envs=2, steps_per_iteration=8, num_minibatches=2, scalarization="raw", actor_hidden=[8])
+    env = _vector_env(cfg)
+    agent = L.build_learner(0, L.LearnerNet((11,), (3,), 2, cfg), np.array([0.3, 0.7]), env, cfg, 0.9, False, "cpu", 0, None)
+    agent.global_step = 123
+    twin = copy.deepcopy(agent)
+    assert type(twin) is L.ConfiguredMOPPO and twin.learner == cfg and twin.gamma == 0.9 and twin.global_step == 123
+    np.testing.assert_array_equal(twin.np_weights, agent.np_weights)
+    assert twin.networks is not agent.networks and twin.envs is agent.envs
+    for a, b in zip(agent.networks.parameters(), twin.networks.parameters()):
+        assert torch.equal(a, b)
