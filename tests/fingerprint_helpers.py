@@ -3,6 +3,7 @@
 import hashlib
 
 import numpy as np
+import torch
 
 from emos_plugin import EMOS
 
@@ -14,10 +15,18 @@ ENV = "mo-hopper-2d-v4"
 
 
 def run_fingerprint(preset: str = "default", **overrides) -> dict:
-    """{"parameters": sha256, "evaluations": sha256} of the fixed run's final members and evaluations."""
-    agent = EMOS(ENV, preset=preset, **{**RUN, **overrides})
-    batch = agent.num_envs * agent.steps_per_iteration
-    agent.train(agent.warmup_steps_needed() + 2 * batch * 2, ref_point=np.array([-100.0, -100.0]))
+    """{"parameters": sha256, "evaluations": sha256} of the fixed run's final members and evaluations.
+
+    Runs with one torch thread (as the workers do): the float sums of a forward pass depend on the thread count.
+    """
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        agent = EMOS(ENV, preset=preset, **{**RUN, **overrides})
+        batch = agent.num_envs * agent.steps_per_iteration
+        agent.train(agent.warmup_steps_needed() + 2 * batch * 2, ref_point=np.array([-100.0, -100.0]))
+    finally:
+        torch.set_num_threads(threads)
     params = hashlib.sha256()
     for a in agent.agents:
         for name, t in a.networks.state_dict().items():
