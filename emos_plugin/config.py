@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, Optional
 
 UPDATE_STRATEGIES = ("worst", "best")
 REGRET_REFERENCES = ("ref_point", "ideal")
@@ -16,6 +16,7 @@ CHILD_WEIGHTS = ("slot", "gap")
 FITNESS_MODES = ("thesis", "hv-contribution")
 CHILD_ACCEPTANCES = ("always", "hypervolume")
 REPLACEMENTS = ("weakest", "dominated")
+ENV_STACKS = ("per-env", "vector")  # emos_plugin.vecenv.ENV_STACKS
 
 
 def _check_rate(name: str, value: float, *, low_open: bool = False) -> None:
@@ -132,6 +133,14 @@ class EMOSConfig:
             (exploration and novelty weights) and the stop use training + evaluation steps, so a run
             ends with fewer training steps (its last evaluation may pass the total).
         deterministic_eval: evaluate with the mean action (True) or a sampled action (False).
+        eval_horizon: None (default) runs EMOS's own evaluation episodes to their end; an integer
+            >= 1 ends each after that many env steps (fewer evaluation steps; the discounted return
+            then misses at most gamma^H r_max / (1 - gamma) per objective, r_max the largest reward
+            magnitude: ``emos_plugin.evaluation.truncation_horizon``). Final benchmark evaluations
+            stay full length.
+        env_stack: the members' training env stack: "per-env" (default: MOPPO's wrappers on every
+            sub-env, moments per sub-env) or "vector" (``emos_plugin.vecenv.make_vector_env``: one
+            vector-level normalization updated on the whole batch, moments pooled over sub-envs).
     """
 
     pop_size: int = 4
@@ -167,6 +176,8 @@ class EMOSConfig:
     num_eval_episodes: int = 5
     budget_counts_evaluations: bool = False
     deterministic_eval: bool = True
+    eval_horizon: Optional[int] = None
+    env_stack: str = "per-env"
 
     def __post_init__(self) -> None:
         _check_int("num_parents", self.num_parents, 2)
@@ -194,6 +205,9 @@ class EMOSConfig:
         _check_choice("child_acceptance", self.child_acceptance, CHILD_ACCEPTANCES)
         _check_choice("replacement", self.replacement, REPLACEMENTS)
         _check_int("child_finetune_iterations", self.child_finetune_iterations, 0)
+        _check_choice("env_stack", self.env_stack, ENV_STACKS)
+        if self.eval_horizon is not None:
+            _check_int("eval_horizon", self.eval_horizon, 1)
         for name in ("adaptive_mutation", "adaptive_novelty", "protect_updated", "member_normalizers",
                      "fresh_starts", "evolution", "deterministic_eval", "budget_counts_evaluations"):
             if not isinstance(getattr(self, name), bool):

@@ -29,8 +29,9 @@ from emos_plugin.evaluation import act, evaluate_networks
 from emos_plugin.normalization import NormalizerState, ObservationStats
 from emos_plugin.seeding import EVAL_SEEDS, SEED_SPACE, TRAIN_SEEDS, derived_seed
 from emos_plugin.weights import candidate_weights, gap_weight, least_covered_weight, warmup_weights
-from emos_plugin.workers import EnvStepCounter, EvalTask, TrainTask, WorkerSpec, check_parallel, counted_steps, \
-    eval_tasks, make_pool, merge_evaluations
+from emos_plugin.vecenv import EnvStepCounter, counted_steps, make_vector_env
+from emos_plugin.workers import EvalTask, TrainTask, WorkerSpec, check_parallel, eval_tasks, make_pool, \
+    merge_evaluations
 
 logger = logging.getLogger(__name__)
 SUPPORTED_REWARD_DIMS = (2, 3)
@@ -211,7 +212,13 @@ class EMOS(PGMORL):
                 net_arch, num_minibatches, update_epochs, learning_rate, anneal_lr, clip_coef, ent_coef, vf_coef,
                 clip_vloss, max_grad_norm, norm_adv, target_kl, gae, gae_lambda, device, group,
             )
-        self.env.envs = [EnvStepCounter(e) for e in self.env.envs]  # global_step counts real env steps
+        if self.config.env_stack == "vector":  # PGMORL built MOPPO's per-env stack; the members get the vector one
+            self.env.close()
+            self.env = make_vector_env(env_id, num_envs, seed, gamma)
+            for agent in self.agents:
+                agent.envs = self.env
+        else:
+            self.env.envs = [EnvStepCounter(e) for e in self.env.envs]  # global_step counts real env steps
         self.delta_weight = delta_weight
         self.predictor = None  # PGMORL's prediction model is not used by EMOS (thesis 4.1)
         self.origin = origin
@@ -315,10 +322,11 @@ class EMOS(PGMORL):
         E, det = self.config.num_eval_episodes, self.config.deterministic_eval
         if self._pool is None:
             returns, lengths = evaluate_networks([self.agents[i].networks for i in members], self.env_id, stats, E,
-                                                 self.gamma, seed, det, return_lengths=True)
+                                                 self.gamma, seed, det, return_lengths=True,
+                                                 horizon=self.config.eval_horizon)
         else:
             parts = eval_tasks([self.agents[i].networks.state_dict() for i in members], stats, E, self.workers,
-                               self.gamma, seed, det)
+                               self.gamma, seed, det, self.config.eval_horizon)
             returns, lengths = merge_evaluations(parts, self._pool.map("evaluate", [t for _, t in parts]),
                                                  len(members), E, self.reward_dim)
         self.eval_steps += int(lengths.sum())
@@ -575,7 +583,7 @@ class EMOS(PGMORL):
                      clip_vloss=self.clip_vloss, max_grad_norm=self.max_grad_norm, norm_adv=self.norm_adv,
                      target_kl=self.target_kl, gae=self.gae, gae_lambda=self.gae_lambda)
         return WorkerSpec(self.env_id, self.num_envs, self.seed, self.gamma, getattr(self, "experiment_name", "EMOS"),
-                          tuple(self.net_arch), self.config.fresh_starts, bool(self.log), moppo)
+                          tuple(self.net_arch), self.config.fresh_starts, bool(self.log), moppo, self.config.env_stack)
 
     def env_steps(self) -> int:
         """Real environment steps taken by the training sub-environments of this process since construction."""

@@ -7,7 +7,8 @@ episodes of one call run side by side with one batched forward pass per policy a
 
 from __future__ import annotations
 
-from typing import Sequence
+import math
+from typing import Optional, Sequence
 
 import gymnasium as gym
 import mo_gymnasium as mo_gym
@@ -20,6 +21,20 @@ from emos_plugin.normalization import OBS_CLIP, NormalizerState, ObservationStat
 def training_obs_stats(vector_env: gym.vector.SyncVectorEnv) -> ObservationStats:
     """Snapshot of the training observation statistics currently in ``vector_env``, pooled over its sub-environments."""
     return NormalizerState.capture(vector_env).obs_stats()
+
+
+def truncation_horizon(gamma: float, eps: float, r_max: float) -> int:
+    """Smallest H with gamma^H r_max / (1 - gamma) <= eps: the steps after which a discounted return is
+    known to within ``eps`` (absolute) when every reward component is bounded by ``r_max`` in magnitude.
+
+    Bound: |sum_{t >= H} gamma^t r_t| <= r_max gamma^H / (1 - gamma), so H = ceil(log(eps (1 - gamma) / r_max)
+    / log(gamma)); gamma in (0, 1), eps > 0, r_max > 0. Example: gamma 0.99, eps/r_max = 0.1 gives H = 688.
+    """
+    if not 0.0 < gamma < 1.0:
+        raise ValueError(f"gamma must lie in (0, 1) for a finite horizon; got {gamma!r}")
+    if eps <= 0 or r_max <= 0:
+        raise ValueError(f"eps and r_max must be > 0; got eps={eps!r}, r_max={r_max!r}")
+    return max(1, math.ceil(math.log(eps * (1.0 - gamma) / r_max) / math.log(gamma)))
 
 
 def act(network: torch.nn.Module, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
@@ -42,6 +57,7 @@ def evaluate_networks(
     deterministic: bool = True,
     env_kwargs: dict | None = None,
     return_lengths: bool = False,
+    horizon: Optional[int] = None,
 ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """Discounted raw vector returns of every network over ``num_episodes`` episodes; shape (P, E, m).
 
@@ -49,10 +65,14 @@ def evaluate_networks(
     None feeds raw observations (how morl-baselines' PGMORL evaluates). Episode e of every policy
     starts from ``reset(seed=seed + e)`` so policies are compared on the same initial states.
     Actions are clipped to the action space, as MOPPO's ClipAction does. With ``return_lengths``
-    also returns the (P, E) episode lengths (environment steps).
+    also returns the (P, E) episode lengths (environment steps). ``horizon`` (>= 1) ends every episode
+    after at most that many steps (the discounted return of its first ``horizon`` rewards; see
+    :func:`truncation_horizon` for the error bound); None runs every episode to its end.
     """
     if num_episodes < 1:
         raise ValueError(f"num_episodes must be >= 1; got {num_episodes}")
+    if horizon is not None and (isinstance(horizon, bool) or int(horizon) != horizon or horizon < 1):
+        raise ValueError(f"horizon must be None or an integer >= 1; got {horizon!r}")
     P, E = len(networks), int(num_episodes)
     stats = list(obs_stats) if isinstance(obs_stats, (list, tuple)) else [obs_stats] * P
     if len(stats) != P:
@@ -79,7 +99,7 @@ def evaluate_networks(
             discount[j] *= gamma
             lengths[j] += 1
             obs[j] = o
-            if terminated or truncated:
+            if terminated or truncated or (horizon is not None and lengths[j] >= horizon):
                 active[j] = False
     for env in envs:
         env.close()

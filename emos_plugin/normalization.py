@@ -1,9 +1,10 @@
 """A member's normalization state: the running moments of MOPPO's training wrappers, and their frozen view.
 
 MOPPO's ``make_env`` wraps every training sub-environment in gymnasium's ``NormalizeObservation``
-and one mo-gymnasium ``MONormalizeReward`` per objective. :class:`NormalizerState` holds those
-moments as plain numpy arrays (one entry per sub-environment), can be swapped into and out of a
-vector env (:meth:`NormalizerState.apply`, :meth:`NormalizerState.capture`), and gives the frozen
+and one mo-gymnasium ``MONormalizeReward`` per objective (the "per-env" stack); the "vector" stack
+of :mod:`emos_plugin.vecenv` holds one pooled set of the same moments for all sub-environments.
+:class:`NormalizerState` holds those moments as plain numpy arrays (one entry per sub-environment,
+or a single entry for the vector stack), can be swapped into and out of a vector env of either stack (:meth:`NormalizerState.apply`, :meth:`NormalizerState.capture`), and gives the frozen
 observation normalization used to evaluate a policy (:meth:`NormalizerState.obs_stats`) and the
 reward scales that turn a critic's normalized values into raw returns (:meth:`NormalizerState.reward_scale`).
 EMOS, evaluation, persistence and inference all use this module; it imports none of them.
@@ -19,7 +20,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.wrappers.utils import RunningMeanStd
 
-OBS_CLIP = 10.0  # morl-baselines' MOPPO make_env clips normalized observations to [-10, 10]
+from emos_plugin.vecenv import OBS_CLIP, vector_wrappers
 
 
 @dataclass(frozen=True)
@@ -79,14 +80,27 @@ class NormalizerState:
 
     Each entry: ``obs_mean``, ``obs_var`` (obs_dim,), ``obs_count``, ``obs_epsilon`` and ``reward``, a
     list (one per objective, by ``idx``) of ``mean``, ``var``, ``count``, ``discounted_reward`` and
-    ``epsilon`` of MONormalizeReward's running discounted return.
+    ``epsilon`` of MONormalizeReward's running discounted return. A vector-level stack
+    (:func:`emos_plugin.vecenv.make_vector_env`) gives one entry, its ``discounted_reward`` of shape
+    (num_envs,) (one running return per sub-env); with one sub-env both stacks have the same layout.
     """
 
     envs: list[dict]
 
     @classmethod
     def capture(cls, vector_env: gym.vector.VectorEnv) -> "NormalizerState":
-        """Copy of the moments currently held by ``vector_env``'s sub-environment wrappers."""
+        """Copy of the moments currently held by ``vector_env``'s normalizers (either stack)."""
+        vec = vector_wrappers(vector_env)
+        if vec is not None:
+            obs_n, rew_n = vec
+            rms = rew_n.return_rms
+            return cls([{
+                "obs_mean": _arr(obs_n.obs_rms.mean), "obs_var": _arr(obs_n.obs_rms.var),
+                "obs_count": float(obs_n.obs_rms.count), "obs_epsilon": float(obs_n.epsilon),
+                "reward": [{"idx": j, "mean": _arr(rms.mean[j]), "var": _arr(rms.var[j]), "count": float(rms.count),
+                            "discounted_reward": _arr(rew_n.accumulated_reward[:, j]), "epsilon": float(rew_n.epsilon)}
+                           for j in range(rew_n.reward_dim)],
+            }])
         out = []
         for env in vector_env.envs:
             obs_n, rew_n = _wrappers(env)
@@ -101,6 +115,10 @@ class NormalizerState:
 
     def apply(self, vector_env: gym.vector.VectorEnv) -> None:
         """Write these moments (copies) into ``vector_env``'s wrappers; the env then trains with them."""
+        vec = vector_wrappers(vector_env)
+        if vec is not None:
+            self._apply_vector(*vec)
+            return
         if len(self.envs) != len(vector_env.envs):
             raise ValueError(f"normalizer state has {len(self.envs)} sub-environments, the env {len(vector_env.envs)}")
         for env, s in zip(vector_env.envs, self.envs):
@@ -113,6 +131,27 @@ class NormalizerState:
                 w.return_rms.mean, w.return_rms.var = _arr(r["mean"]), _arr(r["var"])
                 w.return_rms.count = r["count"]
                 w.discounted_reward = _arr(r["discounted_reward"])
+
+    def _apply_vector(self, obs_n, rew_n) -> None:
+        if len(self.envs) != 1:
+            raise ValueError(f"normalizer state has {len(self.envs)} sub-environments' moments (env_stack 'per-env'); "
+                             "the env's stack is 'vector' (one pooled set)")
+        s = self.envs[0]
+        if len(s["reward"]) != rew_n.reward_dim:
+            raise ValueError(f"normalizer state has {len(s['reward'])} reward normalizers, the env {rew_n.reward_dim}")
+        n = rew_n.num_envs
+        runs = [_arr(r["discounted_reward"]).reshape(-1) for r in s["reward"]]
+        if any(r.size not in (1, n) for r in runs):
+            raise ValueError(f"normalizer state's running returns have sizes {[r.size for r in runs]}, the env has "
+                             f"{n} sub-environments")
+        acc = np.stack([np.broadcast_to(r, (n,)) for r in runs], axis=1)
+        obs_n.obs_rms.mean, obs_n.obs_rms.var = _arr(s["obs_mean"]), _arr(s["obs_var"])
+        obs_n.obs_rms.count = s["obs_count"]
+        rms = rew_n.return_rms
+        rms.mean = np.array([float(r["mean"]) for r in s["reward"]])
+        rms.var = np.array([float(r["var"]) for r in s["reward"]])
+        rms.count = float(s["reward"][0]["count"])
+        rew_n.accumulated_reward = np.array(acc, dtype=np.float64)
 
     def copy(self) -> "NormalizerState":
         """Deep copy (a child inherits its parent's state through this)."""

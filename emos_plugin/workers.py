@@ -26,8 +26,6 @@ from dataclasses import dataclass, field
 from typing import Any, Optional
 from urllib.parse import urlparse
 
-import gymnasium as gym
-import mo_gymnasium as mo_gym
 import numpy as np
 import torch as th
 
@@ -35,28 +33,10 @@ from emos_plugin import lifecycle
 from emos_plugin.evaluation import evaluate_networks
 from emos_plugin.normalization import NormalizerState, ObservationStats
 from emos_plugin.seeding import TRAIN_SEEDS, derived_seed, iteration_seeds
+from emos_plugin.vecenv import EnvStepCounter, counted_steps, make_training_env  # noqa: F401 (re-exported)
 
 logger = logging.getLogger(__name__)
 BACKENDS = ("inline", "process", "ray")
-
-
-class EnvStepCounter(gym.Wrapper):
-    """Counts the ``step`` calls of one training sub-environment (real transitions; vector-env autoreset
-    steps, which MOPPO also counts, are not env steps)."""
-
-    def __init__(self, env: gym.Env):
-        super().__init__(env)
-        self.steps = 0
-
-    def step(self, action):
-        """Step the env and count it."""
-        self.steps += 1
-        return self.env.step(action)
-
-
-def counted_steps(vector_env: gym.vector.VectorEnv) -> int:
-    """Real env steps taken by the :class:`EnvStepCounter`-wrapped sub-environments of ``vector_env``."""
-    return sum(e.steps for e in vector_env.envs)
 
 
 @dataclass
@@ -103,6 +83,7 @@ class EvalTask:
     gamma: float
     seed: int
     deterministic: bool
+    horizon: Optional[int] = None  # steps per episode at most (None: the whole episode)
 
 
 @dataclass(frozen=True)
@@ -118,6 +99,7 @@ class WorkerSpec:
     fresh_starts: bool
     log: bool
     moppo: dict  # MOPPO constructor keywords (steps_per_iteration, num_minibatches, learning_rate, ...)
+    env_stack: str = "per-env"  # emos_plugin.vecenv.ENV_STACKS
 
 
 @contextlib.contextmanager
@@ -140,16 +122,14 @@ class MemberWorker:
     """One worker: a vector env and a MOPPO learner that takes on any member's state for a task."""
 
     def __init__(self, spec: WorkerSpec):
-        from morl_baselines.single_policy.ser.mo_ppo import MOPPO, MOPPONet, make_env
+        from morl_baselines.single_policy.ser.mo_ppo import MOPPO, MOPPONet
 
         self.spec = spec
-        base = spec.seed if spec.seed is not None else 0
-        self.env = mo_gym.wrappers.vector.MOSyncVectorEnv(
-            [make_env(spec.env_id, base + i, i, spec.experiment_name, spec.gamma) for i in range(spec.num_envs)])
-        self.env.envs = [EnvStepCounter(e) for e in self.env.envs]
+        self.env = make_training_env(spec.env_stack, spec.env_id, spec.num_envs, spec.seed, spec.gamma,
+                                     spec.experiment_name)
         obs_shape = self.env.single_observation_space.shape
         action_shape = self.env.single_action_space.shape
-        self.reward_dim = self.env.envs[0].unwrapped.reward_space.shape[0]
+        self.reward_dim = self.env.unwrapped.reward_space.shape[0]
         self._net = lambda: MOPPONet(obs_shape, action_shape, self.reward_dim, list(spec.net_arch))
         self.agent = MOPPO(0, self._net(), np.full(self.reward_dim, 1.0 / self.reward_dim, dtype=np.float32),
                            self.env, log=spec.log, gamma=spec.gamma, device="cpu", seed=spec.seed,
@@ -194,7 +174,7 @@ class MemberWorker:
         if not task.deterministic and self.spec.seed is not None:
             th.manual_seed(task.seed)
         return evaluate_networks(nets, self.spec.env_id, stats, task.num_episodes, task.gamma, task.seed,
-                                 task.deterministic, return_lengths=True)
+                                 task.deterministic, return_lengths=True, horizon=task.horizon)
 
 
 def _clone_optimizer_state(state: dict) -> dict:
@@ -205,7 +185,7 @@ def _clone_optimizer_state(state: dict) -> dict:
 
 
 def eval_tasks(networks: list[dict], stats: list[ObservationStats], num_episodes: int, workers: int, gamma: float,
-               seed: int, deterministic: bool) -> list[tuple[list[int], EvalTask]]:
+               seed: int, deterministic: bool, horizon: Optional[int] = None) -> list[tuple[list[int], EvalTask]]:
     """Split an evaluation of P members into up to ``workers`` tasks of whole members; returns (member rows, task).
 
     Episodes are not split: a policy's forward pass over a batch of E observations can differ in the
@@ -214,7 +194,7 @@ def eval_tasks(networks: list[dict], stats: list[ObservationStats], num_episodes
     plain = [s.to_dict() for s in stats]
     chunks = [list(map(int, c)) for c in np.array_split(np.arange(len(networks)), workers) if len(c)]
     return [(rows, EvalTask([networks[r] for r in rows], [plain[r] for r in rows], num_episodes, gamma, seed,
-                            deterministic)) for rows in chunks]
+                            deterministic, horizon)) for rows in chunks]
 
 
 def merge_evaluations(parts: list[tuple[list[int], EvalTask]], results: list[tuple], P: int, E: int, m: int):
