@@ -7,6 +7,7 @@ import json
 import logging
 import os
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -121,8 +122,10 @@ def cmd_train(args: argparse.Namespace) -> int:
                  workers=args.workers, backend=args.backend, address=args.address, **_config_overrides(args))
     ref = np.array(args.ref_point if args.ref_point is not None else [-100.0] * agent.reward_dim)
     agent.check_train_args(args.steps, ref)  # fail before training starts
+    started = time.perf_counter()
     agent.train(args.steps, ref_point=ref, checkpoint_dir=args.checkpoint_dir, checkpoint_every=args.checkpoint_every,
                 resume=args.resume)
+    train_seconds = time.perf_counter() - started
     front = np.array(agent.archive.evaluations)
     write_front_csv(front, out / "front.csv")
     plot_fronts({"EMOS": front}, out / "front.png",
@@ -139,7 +142,9 @@ def cmd_train(args: argparse.Namespace) -> int:
                "hypervolume": hypervolume(ref, list(front)), "sparsity": sparsity(list(front)),
                "eum": expected_utility(list(front), equally_spaced_weights(agent.reward_dim, 50)),
                "cardinality": cardinality(list(front)), "front": front.tolist(),
-               "seconds": {k: round(v, 1) for k, v in agent.timings.items()}, "config": agent.get_config()}
+               "seconds": {k: round(v, 1) for k, v in agent.timings.items()},
+               "train_wall_seconds": round(train_seconds, 1),
+               "steps_per_second": round(agent.global_step / max(train_seconds, 1e-9), 1), "config": agent.get_config()}
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
     logger.info("front written to %s (hypervolume %.1f, EUM %.2f)", out / "front.png", summary["hypervolume"], summary["eum"])
     return 0
