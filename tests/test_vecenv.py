@@ -146,7 +146,8 @@ def test_normalizer_state_round_trip_on_the_vector_stack():
         NormalizerState.capture(make_per_env_stack("mo-hopper-2d-v4", 3, 0, 0.99)).apply(fresh)
 
 
-def test_vector_stack_members_share_or_own_normalizers_and_count_real_steps():
+@pytest.mark.slow
+def test_vector_stack_members_share_or_own_normalizers_and_count_real_steps(tmp_path):
     kw = dict(num_envs=2, steps_per_iteration=64, warmup_iterations=1, evolutionary_iterations=1, num_minibatches=2,
               update_epochs=1, num_eval_episodes=2, log=False, progress_bar=False, env_stack="vector")
     for member_normalizers in (False, True):
@@ -166,6 +167,14 @@ def test_vector_stack_members_share_or_own_normalizers_and_count_real_steps():
         # evaluation used the members' frozen statistics
         policy = agent.archive.individuals[0]
         assert policy.obs_stats.mean.shape == (agent.observation_shape[0],)
+        # a checkpoint keeps the stack and its moments (shared and per member)
+        loaded = EMOS.load(agent.save(tmp_path / f"ckpt-{member_normalizers}.pt"))
+        assert loaded.config.env_stack == "vector" and all(a.envs is loaded.env for a in loaded.agents)
+        for i in range(agent.pop_size):
+            np.testing.assert_array_equal(loaded.member_obs_stats(i).mean, agent.member_obs_stats(i).mean)
+            np.testing.assert_array_equal(loaded.member_normalizer(i).reward_scale(), agent.member_normalizer(i).reward_scale())
+        np.testing.assert_array_equal(NormalizerState.capture(loaded.env).obs_stats().var,
+                                      NormalizerState.capture(agent.env).obs_stats().var)
 
 
 class _Counter(gym.Wrapper):
