@@ -244,7 +244,7 @@ def main() -> None:
     p.add_argument("--json", default=None, help="also write the raw figures here")
     args = p.parse_args()
     load_start, t0 = os.getloadavg(), time.perf_counter()
-    pairs = [(algo, env_id) for env_id in args.envs for algo in args.algos]
+    pairs = [(algo, env_id) for algo in args.algos for env_id in args.envs]
     rows = []
     ctx = mp.get_context("spawn")
     with ctx.Pool(2, maxtasksperchild=1) as pool:
@@ -252,11 +252,12 @@ def main() -> None:
             cores = (0, 1) if k % 2 == 0 else (1, 0)
             specs = [(algo, env_id, "per-env", cores[0], args), (algo, env_id, "vector", cores[1], args)]
             rows += pool.map(_job, specs, chunksize=1)
-    text = _report(rows, args, load_start, os.getloadavg(), time.perf_counter() - t0)
+            text = _report(rows, args, load_start, os.getloadavg(), time.perf_counter() - t0)
+            if args.json:  # the pairs done so far, rewritten after each pair
+                with open(args.json, "w") as f:
+                    json.dump({"rows": rows, "load_start": load_start, "args": vars(args), "report": text}, f,
+                              indent=1, default=str)
     print(text)
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"rows": rows, "load_start": load_start, "args": vars(args)}, f, indent=1, default=str)
 
 
 if __name__ == "__main__":
