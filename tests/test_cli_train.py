@@ -25,6 +25,9 @@ def test_train_writes_front_and_summary(tmp_path):
     assert summary["generations"] == 2 and 1600 < summary["global_step"] <= 2048  # real env steps
     assert summary["eval_steps"] > 0 and summary["preset"] == "default"
     assert np.isfinite(summary["hypervolume"]) and summary["cardinality"] == len(rows) - 1
+    # the demo's time and speed: training's wall time covers MOPPO's training time, steps/s = steps / wall time
+    assert summary["train_wall_seconds"] >= summary["seconds"]["train"] - 0.1
+    assert summary["steps_per_second"] == pytest.approx(summary["global_step"] / summary["train_wall_seconds"], rel=0.02)
     assert list((out / "wandb").glob("offline-run-*"))
 
 
