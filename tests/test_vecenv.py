@@ -4,7 +4,6 @@ stack's numbers with one sub-env, normalizer state, real env steps, and the eval
 import math
 
 import gymnasium as gym
-import mo_gymnasium as mo_gym
 import numpy as np
 import pytest
 import torch
