@@ -22,7 +22,9 @@ class EMOSAdapter(Adapter):
 
     def __init__(self, spec, env, seed: int):
         super().__init__(spec, env, seed)
-        with counted_moppo_envs(self.train_count):
+        from emos_plugin import vecenv
+
+        with counted_moppo_envs(self.train_count), counted_makes(vecenv, self.train_count):  # either env stack
             self.agent = self.make_agent()
         if self.agent.backend != "inline":  # the protocol counts env steps in the run's own process
             raise ValueError(f"{spec.label}: benchmark runs train EMOS in the run's process (workers = 1, backend "
