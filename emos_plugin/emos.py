@@ -30,8 +30,9 @@ from emos_plugin.learner import LearnerConfig, LearnerNet, build_learner, config
 from emos_plugin.normalization import NormalizerState, ObservationStats
 from emos_plugin.seeding import EVAL_SEEDS, SEED_SPACE, TRAIN_SEEDS, derived_seed, learner_generators
 from emos_plugin.weights import candidate_weights, gap_weight, least_covered_weight, warmup_weights
-from emos_plugin.workers import EnvStepCounter, EvalTask, TrainTask, WorkerSpec, check_parallel, counted_steps, \
-    eval_tasks, make_pool, merge_evaluations
+from emos_plugin.vecenv import EnvStepCounter, counted_steps, make_training_env
+from emos_plugin.workers import EvalTask, TrainTask, WorkerSpec, check_parallel, eval_tasks, make_pool, \
+    merge_evaluations
 
 logger = logging.getLogger(__name__)
 SUPPORTED_REWARD_DIMS = (2, 3)
@@ -232,8 +233,12 @@ class EMOS(PGMORL):
                 lrn.max_grad_norm, lrn.norm_adv, lrn.target_kl, lrn.gae, lrn.gae_lambda, device, group,
             )
         self.gamma, self.train_gamma = float(gamma), train_gamma
+        if self.config.env_stack == "vector":  # PGMORL built MOPPO's per-env stack; the members get the vector one
+            self.env.close()
+            self.env = make_training_env("vector", env_id, lrn.num_envs, seed, train_gamma)
+        else:
+            self.env.envs = [EnvStepCounter(e) for e in self.env.envs]  # global_step counts real env steps
         configure_env(self.env, lrn)
-        self.env.envs = [EnvStepCounter(e) for e in self.env.envs]  # global_step counts real env steps
         # PGMORL's MOPPONets are kept when the learner's networks are MOPPONet's own (the same random draws)
         if lrn.default_network():
             nets = [a.networks for a in self.agents]
@@ -369,10 +374,11 @@ class EMOS(PGMORL):
         E, det = self.config.num_eval_episodes, self.config.deterministic_eval
         if self._pool is None:
             returns, lengths = evaluate_networks([self.agents[i].networks for i in members], self.env_id, stats, E,
-                                                 self.gamma, seed, det, return_lengths=True, members=members)
+                                                 self.gamma, seed, det, return_lengths=True, members=members,
+                                                 horizon=self.config.eval_horizon)
         else:
             parts = eval_tasks([self.agents[i].networks.state_dict() for i in members], stats, E, self.workers,
-                               self.gamma, seed, det, members)
+                               self.gamma, seed, det, members, self.config.eval_horizon)
             returns, lengths = merge_evaluations(parts, self._pool.map("evaluate", [t for _, t in parts]),
                                                  len(members), E, self.reward_dim)
         self.eval_steps += int(lengths.sum())
@@ -645,7 +651,8 @@ class EMOS(PGMORL):
 
     def _worker_spec(self) -> WorkerSpec:
         return WorkerSpec(self.env_id, self.seed, self.train_gamma, getattr(self, "experiment_name", "EMOS"),
-                          self.config.fresh_starts, bool(self.log), self.learner.to_dict())
+                          self.config.fresh_starts, bool(self.log), self.learner.to_dict(),
+                          self.config.env_stack)
 
     def env_steps(self) -> int:
         """Real environment steps taken by the training sub-environments of this process since construction."""

@@ -315,6 +315,13 @@ def configure_env(vector_env: gym.vector.VectorEnv, learner: LearnerConfig) -> g
     from mo_gymnasium.wrappers import MOClipReward, MONormalizeReward
 
     d = LearnerConfig()
+    if not hasattr(vector_env, "envs"):  # the vector-level stack (emos_plugin.vecenv): its own normalizers
+        changed = [f for f in ("normalize_obs", "normalize_reward", "obs_clip", "reward_clip")
+                   if getattr(learner, f) != getattr(d, f)]
+        if changed:
+            raise ValueError(f"env_stack='vector' trains with the default normalization and clipping; "
+                             f"learner fields {changed} must keep their defaults there")
+        return vector_env
     for env in vector_env.envs:
         while isinstance(env, gym.Wrapper):
             if isinstance(env, gym.wrappers.NormalizeObservation) and not learner.normalize_obs:
@@ -332,16 +339,14 @@ def configure_env(vector_env: gym.vector.VectorEnv, learner: LearnerConfig) -> g
     return vector_env
 
 
-def make_vector_env(env_id: str, seed: Optional[int], learner: LearnerConfig, gamma: float,
-                    run_name: str = "EMOS") -> gym.vector.VectorEnv:
-    """A member's training vector env: PGMORL's (morl-baselines' ``make_env`` per sub-env, seeds seed + i,
-    or i without a seed) at the training ``gamma``, configured by :func:`configure_env`."""
-    import mo_gymnasium as mo_gym
+def make_learner_env(env_id: str, seed: Optional[int], learner: LearnerConfig, gamma: float,
+                     run_name: str = "EMOS", stack: str = "per-env") -> gym.vector.VectorEnv:
+    """A member's training vector env at the training ``gamma``: ``stack`` "per-env" is PGMORL's (morl-baselines'
+    ``make_env`` per sub-env, seeds seed + i, or i without a seed), "vector" the vector-level stack of
+    :mod:`emos_plugin.vecenv`; real env steps counted, configured by :func:`configure_env`."""
+    from emos_plugin.vecenv import make_training_env
 
-    base = 0 if seed is None else seed
-    env = mo_gym.wrappers.vector.MOSyncVectorEnv(
-        [mo_ppo.make_env(env_id, base + i, i, run_name, gamma) for i in range(learner.num_envs)])
-    return configure_env(env, learner)
+    return configure_env(make_training_env(stack, env_id, learner.num_envs, seed, gamma, run_name), learner)
 
 
 class LearnerNet(MOPPONet):

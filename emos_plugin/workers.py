@@ -27,7 +27,6 @@ from dataclasses import dataclass, field
 from typing import Any, Optional
 from urllib.parse import urlparse
 
-import gymnasium as gym
 import numpy as np
 import torch as th
 
@@ -35,28 +34,10 @@ from emos_plugin import lifecycle
 from emos_plugin.evaluation import evaluate_networks
 from emos_plugin.normalization import NormalizerState, ObservationStats
 from emos_plugin.seeding import TRAIN_SEEDS, derived_seed, iteration_seeds
+from emos_plugin.vecenv import EnvStepCounter, counted_steps, make_training_env  # noqa: F401 (re-exported)
 
 logger = logging.getLogger(__name__)
 BACKENDS = ("inline", "process", "ray")
-
-
-class EnvStepCounter(gym.Wrapper):
-    """Counts the ``step`` calls of one training sub-environment (real transitions; vector-env autoreset
-    steps, which MOPPO also counts, are not env steps)."""
-
-    def __init__(self, env: gym.Env):
-        super().__init__(env)
-        self.steps = 0
-
-    def step(self, action):
-        """Step the env and count it."""
-        self.steps += 1
-        return self.env.step(action)
-
-
-def counted_steps(vector_env: gym.vector.VectorEnv) -> int:
-    """Real env steps taken by the :class:`EnvStepCounter`-wrapped sub-environments of ``vector_env``."""
-    return sum(e.steps for e in vector_env.envs)
 
 
 @dataclass
@@ -104,6 +85,7 @@ class EvalTask:
     seed: int
     deterministic: bool
     members: Optional[list[int]] = None  # the members' indices in the population (seed their sampled actions)
+    horizon: Optional[int] = None  # steps per episode at most (None: the whole episode)
 
 
 @dataclass(frozen=True)
@@ -123,6 +105,7 @@ class WorkerSpec:
     def num_envs(self) -> int:
         """Training sub-environments per worker (the learner's)."""
         return int(self.learner["num_envs"])
+    env_stack: str = "per-env"  # emos_plugin.vecenv.ENV_STACKS
 
 
 @contextlib.contextmanager
@@ -145,15 +128,14 @@ class MemberWorker:
     """One worker: a vector env and a MOPPO learner that takes on any member's state for a task."""
 
     def __init__(self, spec: WorkerSpec):
-        from emos_plugin.learner import LearnerConfig, LearnerNet, build_learner, make_vector_env
+        from emos_plugin.learner import LearnerConfig, LearnerNet, build_learner, make_learner_env
 
         self.spec = spec
         learner = LearnerConfig.from_dict(spec.learner)
-        self.env = make_vector_env(spec.env_id, spec.seed, learner, spec.gamma, spec.experiment_name)
-        self.env.envs = [EnvStepCounter(e) for e in self.env.envs]
+        self.env = make_learner_env(spec.env_id, spec.seed, learner, spec.gamma, spec.experiment_name, spec.env_stack)
         obs_shape = self.env.single_observation_space.shape
         action_shape = self.env.single_action_space.shape
-        self.reward_dim = self.env.envs[0].unwrapped.reward_space.shape[0]
+        self.reward_dim = self.env.unwrapped.reward_space.shape[0]
         self._net = lambda: LearnerNet(obs_shape, action_shape, self.reward_dim, learner)
         self.agent = build_learner(0, self._net(), np.full(self.reward_dim, 1.0 / self.reward_dim, dtype=np.float32),
                                    self.env, learner, spec.gamma, spec.log, "cpu", spec.seed,
@@ -194,7 +176,8 @@ class MemberWorker:
             net.load_state_dict(state)
         stats = [ObservationStats(**s) for s in task.obs_stats]
         return evaluate_networks(nets, self.spec.env_id, stats, task.num_episodes, task.gamma, task.seed,
-                                 task.deterministic, return_lengths=True, members=task.members)
+                                 task.deterministic, return_lengths=True, members=task.members,
+                                 horizon=task.horizon)
 
 
 def _clone_optimizer_state(state: dict) -> dict:
@@ -205,7 +188,8 @@ def _clone_optimizer_state(state: dict) -> dict:
 
 
 def eval_tasks(networks: list[dict], stats: list[ObservationStats], num_episodes: int, workers: int, gamma: float,
-               seed: int, deterministic: bool, members: Optional[list[int]] = None) -> list[tuple[list[int], EvalTask]]:
+               seed: int, deterministic: bool, members: Optional[list[int]] = None,
+               horizon: Optional[int] = None) -> list[tuple[list[int], EvalTask]]:
     """Split an evaluation of P members into up to ``workers`` tasks of whole members; returns (member rows, task).
 
     ``members`` (default 0..P-1) are the population indices of the networks: they seed each member's
@@ -218,7 +202,7 @@ def eval_tasks(networks: list[dict], stats: list[ObservationStats], num_episodes
     ids = list(range(len(networks))) if members is None else [int(k) for k in members]
     chunks = [list(map(int, c)) for c in np.array_split(np.arange(len(networks)), workers) if len(c)]
     return [(rows, EvalTask([networks[r] for r in rows], [plain[r] for r in rows], num_episodes, gamma, seed,
-                            deterministic, [ids[r] for r in rows])) for rows in chunks]
+                            deterministic, [ids[r] for r in rows], horizon)) for rows in chunks]
 
 
 def merge_evaluations(parts: list[tuple[list[int], EvalTask]], results: list[tuple], P: int, E: int, m: int):

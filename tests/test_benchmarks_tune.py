@@ -97,6 +97,9 @@ class FakeAdapter:
     def final_candidates_differ(self):
         return False
 
+    def current_policies(self, protocol):
+        return None
+
     def summary(self):
         return {}
 

@@ -171,7 +171,7 @@ def test_gap_weight_on_the_range_scale_becomes_a_raw_weight():
 
 
 def _vector_env(learner, gamma=0.99):
-    return L.make_vector_env(ENV, 0, learner, gamma)
+    return L.make_learner_env(ENV, 0, learner, gamma)
 
 
 def _advantages(agent, rewards, values):
