@@ -18,7 +18,7 @@ from morl_baselines.common.evaluation import log_all_multi_policy_metrics
 from morl_baselines.common.performance_indicators import sparsity
 from morl_baselines.multi_policy.pgmorl.pgmorl import PGMORL
 from morl_baselines.single_policy.ser.mo_ppo import MOPPO
-from torch.nn.utils import parameters_to_vector, vector_to_parameters
+from torch.nn.utils import parameters_to_vector
 from tqdm.auto import tqdm
 
 from emos_plugin import evolution as ev
@@ -477,8 +477,7 @@ class EMOS(PGMORL):
             child = ev.mutate(child, rate, rng)
             source = int(pair[0] if info["clone_of"] is None else pair[info["clone_of"]])
             target_agent = self.agents[slot]
-            with th.no_grad():
-                vector_to_parameters(child, target_agent.networks.parameters())
+            ev.write_parameters(child, target_agent.networks.parameters())
             target_agent.optimizer = th.optim.Adam(target_agent.networks.parameters(), lr=self.learning_rate, eps=1e-5)
             self.normalizers[slot] = self.normalizers[source].copy()
             self.roots[slot] = self.roots[source]
@@ -805,8 +804,7 @@ class EMOS(PGMORL):
     def _restore_member(self, i: int, state: dict) -> None:
         """Put member ``i`` back to ``state`` of :meth:`_member_state` (a rejected child's slot)."""
         agent = self.agents[i]
-        with th.no_grad():
-            vector_to_parameters(state["params"], agent.networks.parameters())
+        ev.write_parameters(state["params"], agent.networks.parameters())
         agent.optimizer = state["optimizer"]
         self._set_weight(agent, state["weight"])
         self.normalizers[i], self.roots[i] = state["normalizer"], state["root"]

@@ -189,3 +189,22 @@ def related(roots: np.ndarray, a: int, b: int) -> bool:
     """Whether members a and b descend from the same warm-up member (``roots`` holds each member's origin)."""
     r = np.asarray(roots)
     return bool(r[a] == r[b])
+
+
+def write_parameters(vector: torch.Tensor, parameters) -> None:
+    """Copy a flat parameter vector into ``parameters`` in place (Algorithm 3's child written into its slot).
+
+    Each parameter keeps its own storage, as after construction or a checkpoint restore; torch's
+    ``vector_to_parameters`` would rebind them as views into one buffer, a memory layout under which
+    later updates round differently in the last bits (a resumed run would then not be bit-identical).
+    """
+    params = list(parameters)
+    total = sum(p.numel() for p in params)
+    if vector.dim() != 1 or vector.numel() != total:
+        raise ValueError(f"vector must be 1-D with {total} entries (the parameters'); got shape {tuple(vector.shape)}")
+    offset = 0
+    with torch.no_grad():
+        for p in params:
+            n = p.numel()
+            p.copy_(vector[offset:offset + n].view_as(p))
+            offset += n

@@ -84,3 +84,35 @@ def test_just_updated_member_is_not_replaced(population):
 def test_protection_gives_way_when_no_other_member_is_left(population):
     step = population.evolve(protected=[0, 3])
     assert step.replaced.tolist() == [3]
+
+
+def _layout(agent, i):
+    """(parameter objects, data pointers, storage sizes in bytes) of member ``i``'s network."""
+    params = list(agent.agents[i].networks.parameters())
+    return ([id(p) for p in params], [p.data_ptr() for p in params],
+            [p.untyped_storage().nbytes() for p in params], [p.numel() * p.element_size() for p in params])
+
+
+def test_child_is_written_into_the_existing_parameters(population):
+    """The child's values go into the slot's own parameter tensors: no parameter becomes a view of one flat buffer,
+    the layout a checkpoint restore gives (a view layout rounds later updates differently: resume not bit-identical)."""
+    agent = population
+    ids, ptrs, _, sizes = _layout(agent, 3)
+    step = agent.evolve()
+    assert step.replaced.tolist() == [3]
+    ids_after, ptrs_after, storages, sizes_after = _layout(agent, 3)
+    assert ids_after == ids and ptrs_after == ptrs  # the same tensors, written in place
+    assert storages == sizes_after == sizes  # each parameter owns exactly its storage
+
+
+def test_write_parameters_copies_in_place_and_checks_the_length():
+    net = torch.nn.Linear(3, 2)
+    ptrs = [p.data_ptr() for p in net.parameters()]
+    vec = torch.arange(8, dtype=torch.float32)
+    ev.write_parameters(vec, net.parameters())
+    assert [p.data_ptr() for p in net.parameters()] == ptrs
+    assert net.weight.tolist() == [[0.0, 1.0, 2.0], [3.0, 4.0, 5.0]] and net.bias.tolist() == [6.0, 7.0]
+    vec[0] = 99.0  # no aliasing of the vector
+    assert net.weight[0, 0].item() == 0.0
+    with pytest.raises(ValueError, match="8 entries"):
+        ev.write_parameters(torch.zeros(7), net.parameters())
