@@ -27,6 +27,7 @@ from emos_plugin import selection as sel
 from emos_plugin.config import EMOSConfig, check_moppo_batch, preset_config
 from emos_plugin.evaluation import act, evaluate_networks
 from emos_plugin.normalization import NormalizerState, ObservationStats
+from emos_plugin.reference import check_ref_point, env_return_bound
 from emos_plugin.seeding import EVAL_SEEDS, SEED_SPACE, TRAIN_SEEDS, derived_seed
 from emos_plugin.weights import candidate_weights, gap_weight, least_covered_weight, warmup_weights
 from emos_plugin.workers import EnvStepCounter, EvalTask, TrainTask, WorkerSpec, check_parallel, counted_steps, \
@@ -595,10 +596,12 @@ class EMOS(PGMORL):
                    **{f"emos/{k}": v for k, v in extra.items() if np.isscalar(v)}})
 
     def check_train_args(self, total_timesteps: int, ref_point: np.ndarray) -> np.ndarray:
-        """Validate :meth:`train`'s arguments; returns ``ref_point`` as an array."""
-        ref = np.asarray(ref_point, dtype=np.float64)
-        if ref.shape != (self.reward_dim,):
-            raise ValueError(f"ref_point must have length {self.reward_dim} (the reward dimension); got shape {ref.shape}")
+        """Validate :meth:`train`'s arguments; returns ``ref_point`` as an array.
+
+        ``ref_point`` follows :mod:`emos_plugin.reference`'s rule: one finite value per objective, each
+        below the largest return the env can reach (so that a return can dominate it).
+        """
+        ref = check_ref_point(ref_point, env_return_bound(self.env.envs[0]))
         need = self.warmup_steps_needed()
         if int(total_timesteps) != total_timesteps or total_timesteps < need:
             raise ValueError(

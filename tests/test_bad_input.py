@@ -76,7 +76,7 @@ def test_unsupported_reward_dimension():
 
 def test_train_rejects_bad_ref_point_and_small_budget(tiny_kwargs):
     agent = EMOS("mo-hopper-2d-v4", **tiny_kwargs)
-    with pytest.raises(ValueError, match="ref_point must have length 2"):
+    with pytest.raises(ValueError, match="ref_point must be 2 finite numbers"):
         agent.train(10**6, ref_point=np.array([-100.0, -100.0, -100.0]))
     need = agent.warmup_steps_needed()
     assert need == 1 * 4 * 2 * 128
@@ -99,3 +99,29 @@ def test_config_is_validated_on_its_own():
     with pytest.raises(ValueError, match="uncertainty_mode='episodes'"):
         EMOSConfig(uncertainty_mode="episodes", num_eval_episodes=1)
     assert EMOSConfig().to_dict()["pop_size"] == 4
+
+
+@pytest.mark.parametrize("ref, needle", [([float("nan"), -100.0], "non-finite"), ([-100.0, float("inf")], "non-finite"),
+                                         ([1e9, 1e9], r"got \[1e\+09, 1e\+09\]"), ([-100.0, 1e6], "got")])
+def test_train_refuses_a_reference_point_no_return_can_dominate(tiny_kwargs, tmp_path, ref, needle):
+    """NaN/inf components, and components at or above the largest reachable return, fail before anything is written."""
+    agent = EMOS("mo-hopper-2d-v4", **tiny_kwargs)
+    with pytest.raises(ValueError, match=rf"ref_point must be 2 finite numbers .*below the largest return .*{needle}"):
+        agent.train(agent.warmup_steps_needed(), ref_point=np.array(ref), checkpoint_dir=tmp_path / "ckpt")
+    assert agent.global_step == 0 and not (tmp_path / "ckpt").exists()
+
+
+def test_reference_rule_uses_the_env_reward_bounds_where_they_exist():
+    from emos_plugin.reference import MAX_REFERENCE, check_ref_point, return_bound
+
+    assert return_bound([1.0, -2.0], 1000, 2).tolist() == [1000.0, 0.0]  # 1000 steps x max(0, high)
+    assert return_bound([float("inf"), 0.5], 10, 2).tolist() == [MAX_REFERENCE, 5.0]
+    assert return_bound(None, None, 3).tolist() == [MAX_REFERENCE] * 3
+    bound = return_bound([1.0, 1.0], 100, 2)
+    assert check_ref_point([99.0, -5.0], bound).tolist() == [99.0, -5.0]
+    with pytest.raises(ValueError, match=r"--ref-point must be 2 finite numbers .*\(\[100, 100\]\).*got \[100, 0\]"):
+        check_ref_point([100.0, 0.0], bound, "--ref-point")
+    with pytest.raises(ValueError, match="got 1 value"):
+        check_ref_point([1.0], bound)
+    with pytest.raises(ValueError, match="must be 2 numbers"):
+        check_ref_point(["a", "b"], bound)
