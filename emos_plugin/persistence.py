@@ -251,8 +251,40 @@ def member_obs_stats(ckpt: dict) -> list[ObservationStats]:
             else pooled_obs_stats(ckpt) for m in ckpt["members"]]
 
 
-def _check_fits(agent: "EMOS", ckpt: dict) -> None:
-    """The checkpoint was written by a run of the same sizes as ``agent``, with every key and shape of its state.
+def run_differences(ckpt: dict, init: dict, config: Optional[dict], preset: Optional[str]) -> list[str]:
+    """What differs between a checkpoint's run and a run of constructor arguments ``init`` (only its keys are
+    compared, beyond the sizes of ``_STRUCTURAL``), EMOS configuration ``config`` and ``preset``.
+
+    Returns one ``"NAME CHECKPOINT -> RUN"`` entry per difference (e.g. ``"seed 3 -> 4"``,
+    ``"emos_config.member_normalizers False -> True"``); None for ``config``/``preset`` skips them.
+    """
+    theirs = ckpt.get("init_args") if isinstance(ckpt.get("init_args"), dict) else {}
+    out = [f"{k} {theirs.get(k)!r} -> {v!r}" for k, v in init.items()
+           if k not in _STRUCTURAL and k != "device" and theirs.get(k) != v]
+    if preset is not None and ckpt.get("preset", "thesis") != preset:
+        out.append(f"preset {ckpt.get('preset', 'thesis')!r} -> {preset!r}")
+    if config is not None:
+        saved = ckpt.get("emos_config") if isinstance(ckpt.get("emos_config"), dict) else {}
+        out += [f"emos_config.{k} {saved.get(k)!r} -> {config.get(k)!r}" for k in sorted(set(saved) | set(config))
+                if saved.get(k) != config.get(k)]
+    return out
+
+
+def refuse_or_log_differences(differences: list[str], allow_changes: bool) -> None:
+    """Refuse a resume into a different run (one line naming every difference) unless ``allow_changes``; then log them."""
+    if not differences:
+        return
+    if not allow_changes:
+        raise CheckpointError(
+            "the checkpoint is of a different run (checkpoint -> this run: " + ", ".join(differences) + "); refused: "
+            "resume with the checkpoint's settings, or allow the change explicitly (train(resume_changes=True); "
+            "emos train --allow-config-change)")
+    logger.warning("resuming with changed settings (checkpoint -> this run): %s", ", ".join(differences))
+
+
+def _check_fits(agent: "EMOS", ckpt: dict, allow_changes: bool = False) -> None:
+    """The checkpoint was written by a run of the same sizes as ``agent``, with every key and shape of its state,
+    and (unless ``allow_changes``) of the same settings: :func:`run_differences` finds none.
 
     The reference structure is ``state_dict(agent)`` (nothing is hard-coded), compared by
     :func:`check_structure`; raises :class:`CheckpointError` naming the argument or key that differs.
@@ -272,17 +304,17 @@ def _check_fits(agent: "EMOS", ckpt: dict) -> None:
     # a fresh run has no archive to compare with; its networks have the members' architecture
     for i, entry in enumerate(ckpt["archive"]):
         check_structure({"network": reference["members"][0]["network"]}, entry, f"archive[{i}]")
-    other = [k for k in theirs if k not in _STRUCTURAL and k != "device" and mine.get(k) != theirs[k]]
-    if agent.config.to_dict() != ckpt["emos_config"]:
-        other.append("emos_config")
-    if other:
-        logger.warning("resuming with settings that differ from the checkpoint's: %s", other)
+    refuse_or_log_differences(run_differences(ckpt, mine, agent.config.to_dict(), agent.preset), allow_changes)
 
 
-def restore_state(agent: "EMOS", ckpt: dict) -> None:
-    """Load a checkpoint's state (read by :func:`read_checkpoint`) into a compatible ``agent`` in place."""
+def restore_state(agent: "EMOS", ckpt: dict, allow_changes: bool = False) -> None:
+    """Load a checkpoint's state (read by :func:`read_checkpoint`) into a compatible ``agent`` in place.
+
+    A checkpoint of other settings (seed, preset, EMOS configuration, constructor arguments) is refused
+    with :class:`CheckpointError` unless ``allow_changes`` (then the differences are logged).
+    """
     ArchivedPolicy = type(agent).archived_policy_class
-    _check_fits(agent, ckpt)
+    _check_fits(agent, ckpt, allow_changes)
     for a, m in zip(agent.agents, ckpt["members"]):
         a.networks.load_state_dict(m["network"])
         a.optimizer = th.optim.Adam(a.networks.parameters(), lr=agent.learning_rate, eps=1e-5)
@@ -386,16 +418,20 @@ def seal(payload: dict) -> dict:
                                   "digest": _digest(parts), "parts": parts}}
 
 
-def verify_seal(ckpt: dict, where: PathLike = "checkpoint") -> dict:
+def verify_seal(ckpt: dict, where: PathLike = "checkpoint", allow_unsealed: bool = False) -> dict:
     """Check and remove the ``seal`` of a checkpoint read from ``where``; returns the payload.
 
     Raises :class:`CheckpointError` (one line naming the first entries that differ) if the payload
-    does not match its digest. A checkpoint written before checkpoints were sealed is returned with
-    a warning: its contents cannot be verified.
+    does not match its digest. A checkpoint without a seal (written before checkpoints were sealed,
+    or with its seal removed) is refused unless ``allow_unsealed``; then it is returned with a
+    warning: its contents cannot be verified.
     """
     payload = {k: v for k, v in ckpt.items() if k != SEAL_KEY}
     info = ckpt.get(SEAL_KEY)
     if info is None:
+        if not allow_unsealed:
+            raise CheckpointError(f"{where} has no seal (digest), so its contents cannot be verified; not loaded "
+                                  f"(to load it anyway: allow_unsealed=True; emos: --allow-unsealed)")
         logger.warning("%s has no digest (written by an emos-plugin without checkpoint seals): its contents "
                        "cannot be verified", where)
         return payload
@@ -589,8 +625,10 @@ def _first_line(err: BaseException) -> str:
     return f"{type(err).__name__}: {text.splitlines()[0]}" if text else type(err).__name__
 
 
-def read_checkpoint(path: PathLike) -> dict:
+def read_checkpoint(path: PathLike, allow_unsealed: bool = False) -> dict:
     """Read a checkpoint with ``torch.load(weights_only=True)`` and verify its seal; returns the payload.
+
+    A checkpoint without a seal is refused unless ``allow_unsealed`` (:func:`verify_seal`).
 
     Raises:
         FileNotFoundError: nothing at ``path``.
@@ -622,7 +660,7 @@ def read_checkpoint(path: PathLike) -> dict:
     if version > FORMAT_VERSION:
         raise CheckpointError(f"{p} has checkpoint format {version}; this emos-plugin reads up to "
                               f"{FORMAT_VERSION} (upgrade emos-plugin)")
-    ckpt = verify_seal(ckpt, p)
+    ckpt = verify_seal(ckpt, p, allow_unsealed)
     mine = package_versions()
     versions = ckpt.get("versions") if isinstance(ckpt.get("versions"), dict) else {}
     diff = {k: (v, mine.get(k)) for k, v in versions.items() if mine.get(k) != v}
@@ -634,7 +672,7 @@ def read_checkpoint(path: PathLike) -> dict:
 def describe_checkpoint(path: PathLike) -> str:
     """One line on the checkpoint at ``path``: env, global step, generation (or why it cannot be read)."""
     try:
-        ckpt = read_checkpoint(path)
+        ckpt = read_checkpoint(path, allow_unsealed=True)  # described, not loaded
         env = ckpt["init_args"]["env_id"]
         prog = ckpt["progress"]
         return f"env {env}, step {int(prog['global_step']):,}, generation {int(prog['generation'])}"
@@ -644,16 +682,17 @@ def describe_checkpoint(path: PathLike) -> str:
         return f"unreadable: missing or bad key {err}"
 
 
-def load_checkpoint(path: PathLike, cls: type, **overrides: Any) -> "EMOS":
+def load_checkpoint(path: PathLike, cls: type, allow_unsealed: bool = False, **overrides: Any) -> "EMOS":
     """Rebuild an instance of ``cls`` (:class:`~emos_plugin.emos.EMOS` or a subclass) from a checkpoint.
 
-    ``overrides`` replace constructor arguments (e.g. ``log=True``, ``device``); by default the
-    loaded instance does not log to wandb (``log=False``). This module never imports EMOS: the
-    class comes from the caller (``EMOS.load``).
+    ``overrides`` replace constructor arguments (e.g. ``log=True``, ``device``; a changed setting is
+    logged); by default the loaded instance does not log to wandb (``log=False``). A checkpoint
+    without a seal loads only with ``allow_unsealed``. This module never imports EMOS: the class
+    comes from the caller (``EMOS.load``).
     """
     from emos_plugin.config import EMOSConfig
 
-    ckpt = read_checkpoint(path)
+    ckpt = read_checkpoint(path, allow_unsealed)
     for key in ("init_args", "emos_config"):
         if not isinstance(ckpt.get(key), dict):
             raise CheckpointError(f"checkpoint key {key} is missing or not a dict")
@@ -669,7 +708,7 @@ def load_checkpoint(path: PathLike, cls: type, **overrides: Any) -> "EMOS":
         agent = cls(**kwargs)
     except TypeError as err:  # missing or unknown constructor arguments in init_args
         raise CheckpointError(f"checkpoint key init_args does not fit {cls.__name__}: {err}") from None
-    restore_state(agent, ckpt)
+    restore_state(agent, ckpt, allow_changes=True)  # the overrides are the caller's explicit changes
     return agent
 
 
@@ -696,11 +735,14 @@ class Checkpointer:
         return path
 
 
-def resume_into(agent: "EMOS", resume: Union[bool, PathLike, None], checkpoint_dir: Optional[PathLike]) -> bool:
+def resume_into(agent: "EMOS", resume: Union[bool, PathLike, None], checkpoint_dir: Optional[PathLike],
+                allow_changes: bool = False, allow_unsealed: bool = False) -> bool:
     """Restore ``agent`` for ``train(resume=...)``; returns whether a checkpoint was loaded.
 
     ``resume=True`` continues from ``checkpoint_dir/latest.pt`` if it exists (else training starts
     fresh); a path continues from that file or folder and must exist; False/None does nothing.
+    A checkpoint of other settings is refused unless ``allow_changes``, one without a seal unless
+    ``allow_unsealed`` (:class:`CheckpointError`, one line).
     """
     if resume is None or resume is False:
         if checkpoint_dir is not None and (Path(checkpoint_dir) / LATEST).is_file():
@@ -717,7 +759,7 @@ def resume_into(agent: "EMOS", resume: Union[bool, PathLike, None], checkpoint_d
             return False
     else:
         path = resolve_checkpoint(resume)
-    restore_state(agent, read_checkpoint(path))
+    restore_state(agent, read_checkpoint(path, allow_unsealed), allow_changes)
     logger.info("resumed from %s at step %d (generation %d, warm-up iterations %d)", path, agent.global_step,
                 agent.generation, agent.warmup_done)
     return True

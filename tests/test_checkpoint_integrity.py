@@ -3,6 +3,7 @@
 import copy
 import logging
 import os
+import re
 import shutil
 import struct
 import subprocess
@@ -165,15 +166,55 @@ def test_structure_check_is_generic():
         P.check_structure(ref, {"a": torch.ones(2, 3, dtype=torch.float64), "b": [1, 2], "c": {"d": 1}, "e": []})
 
 
-def test_unsealed_checkpoint_of_an_older_version_loads_with_a_warning(copy_of, caplog):
+def test_unsealed_checkpoint_loads_only_with_the_explicit_flag(copy_of, caplog):
+    """A file without its seal (older, or the seal removed and values edited) is refused unless allow_unsealed."""
     path = copy_of / P.LATEST
     ckpt = raw(path)
     del ckpt["seal"]
+    ckpt["evaluations"] = ckpt["evaluations"] + 1.0  # an edit the missing seal cannot reveal
     torch.save(ckpt, path)
+    with pytest.raises(P.CheckpointError, match=r"has no seal \(digest\).*not loaded.*allow_unsealed=True"):
+        EMOS.load(path)
+    agent = EMOS("mo-hopper-2d-v4", **KW)
+    with pytest.raises(P.CheckpointError, match="has no seal"):
+        agent.train(warmup(agent) + 128, ref_point=REF, checkpoint_dir=copy_of, resume=True)
+    assert agent.global_step == 0
     with caplog.at_level(logging.WARNING, logger="emos_plugin.persistence"):
-        loaded = EMOS.load(path)
+        loaded = EMOS.load(path, allow_unsealed=True)
     assert loaded.global_step == ckpt["progress"]["global_step"] > 0
     assert "has no digest" in caplog.text
+    assert "unreadable" not in P.describe_checkpoint(path)  # still described in messages
+
+
+@pytest.mark.parametrize("change, needle", [
+    ({"seed": 1}, r"seed 0 -> 1"),
+    ({"preset": "thesis"}, r"preset 'default' -> 'thesis'.*emos_config\.child_finetune_iterations 1 -> 0"),
+    ({"member_normalizers": True}, r"emos_config\.member_normalizers False -> True"),
+    ({"gamma": 0.9}, r"gamma 0\.99 -> 0\.9"),
+])
+def test_resume_refuses_a_different_run_unless_the_change_is_allowed(copy_of, caplog, change, needle):
+    agent = EMOS("mo-hopper-2d-v4", **{**KW, **change})
+    total = warmup(agent) + 2 * 128
+    with pytest.raises(P.CheckpointError, match=rf"checkpoint is of a different run \(checkpoint -> this run: .*"
+                                                rf"{needle}.*\); refused.*resume_changes=True.*--allow-config-change"):
+        agent.train(total, ref_point=REF, checkpoint_dir=copy_of, resume=True)
+    assert agent.global_step == 0 and agent.generation == 0  # nothing restored, nothing trained
+    before = (copy_of / P.LATEST).read_bytes()
+    agent = EMOS("mo-hopper-2d-v4", **{**KW, **change})
+
+    class Restored(Exception):
+        pass
+
+    def stop(*args, **kwargs):  # the first step after the restore: stop there
+        raise Restored
+    agent.evaluate_members = stop
+    with caplog.at_level(logging.WARNING, logger="emos_plugin.persistence"):
+        with pytest.raises(Restored):
+            agent.train(total, ref_point=REF, checkpoint_dir=copy_of, resume=True, resume_changes=True)
+    assert agent.warmup_done == 1 and agent.global_step > 0
+    assert "resuming with changed settings (checkpoint -> this run)" in caplog.text
+    assert re.search(needle, caplog.text)
+    assert (copy_of / P.LATEST).read_bytes() == before
 
 
 def dead_pid():
