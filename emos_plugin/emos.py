@@ -24,7 +24,7 @@ from tqdm.auto import tqdm
 from emos_plugin import evolution as ev
 from emos_plugin import persistence
 from emos_plugin import selection as sel
-from emos_plugin.config import EMOSConfig, check_moppo_batch, preset_config
+from emos_plugin.config import DEFAULT_GAMMA, EMOSConfig, check_moppo_batch, preset_config
 from emos_plugin.evaluation import act, evaluate_networks
 from emos_plugin.normalization import NormalizerState, ObservationStats
 from emos_plugin.reference import check_ref_point, env_return_bound
@@ -109,7 +109,7 @@ class EMOS(PGMORL):
         delta_weight: float = 0.2,
         sparsity_coef: float = -1.0,
         env=None,
-        gamma: float = 0.995,
+        gamma: float = DEFAULT_GAMMA,
         project_name: str = "MORL-baselines",
         experiment_name: str = "EMOS",
         wandb_entity: Optional[str] = None,
@@ -268,13 +268,15 @@ class EMOS(PGMORL):
         return persistence.save_checkpoint(self, path)
 
     @classmethod
-    def load(cls, path: Union[str, os.PathLike], **overrides: Any) -> "EMOS":
+    def load(cls, path: Union[str, os.PathLike], allow_unsealed: bool = False, **overrides: Any) -> "EMOS":
         """Rebuild an EMOS from :meth:`save`'s file (or a checkpoint folder); ``overrides`` replace constructor args.
 
         Loads with ``torch.load(weights_only=True)``; a file that would unpickle objects raises
-        :class:`emos_plugin.persistence.UnsafeCheckpointError`. Logging is off unless ``log=True``.
+        :class:`emos_plugin.persistence.UnsafeCheckpointError`, one without a seal
+        :class:`~emos_plugin.persistence.CheckpointError` unless ``allow_unsealed``. Logging is off
+        unless ``log=True``.
         """
-        return persistence.load_checkpoint(path, cls, **overrides)
+        return persistence.load_checkpoint(path, cls, allow_unsealed, **overrides)
 
     # ----------------------------------------------------------------- evaluation
     def member_normalizer(self, i: int) -> NormalizerState:
@@ -622,6 +624,8 @@ class EMOS(PGMORL):
         checkpoint_dir: Optional[Union[str, os.PathLike]] = None,
         checkpoint_every: int = 1,
         resume: Union[bool, str, os.PathLike] = False,
+        resume_changes: bool = False,
+        allow_unsealed: bool = False,
     ) -> None:
         """Warm-up, then generations until ``total_timesteps`` environment steps (Algorithm 1).
 
@@ -640,6 +644,10 @@ class EMOS(PGMORL):
             checkpoint_every: checkpoint interval in warm-up iterations / generations (>= 1).
             resume: True continues from ``checkpoint_dir/latest.pt`` when it exists (else starts fresh);
                 a checkpoint path continues from that file; the run then ends as the uninterrupted one.
+                A checkpoint of another run (seed, preset, EMOS configuration or another constructor
+                argument differs) is refused unless ``resume_changes``.
+            resume_changes: resume even if the settings differ from the checkpoint's (each change is logged).
+            allow_unsealed: resume from a checkpoint without a seal (its contents cannot be verified).
         """
         if ref_point is None:
             raise ValueError("ref_point is required (length = reward dimension)")
@@ -650,7 +658,7 @@ class EMOS(PGMORL):
             raise ValueError(f"num_eval_weights_for_eval must be >= 1; got {num_eval_weights_for_eval}")
         self.num_eval_weights_for_eval = num_eval_weights_for_eval
         checkpointer = persistence.Checkpointer(checkpoint_dir, checkpoint_every)
-        resumed = persistence.resume_into(self, resume, checkpoint_dir)
+        resumed = persistence.resume_into(self, resume, checkpoint_dir, resume_changes, allow_unsealed)
         self.warmup_done = self.warmup_done if resumed else 0
         self.total_timesteps = int(total_timesteps)
         self.ref_point = ref
