@@ -11,13 +11,11 @@ from pathlib import Path
 
 import numpy as np
 
-from emos_plugin.config import PRESETS
+from emos_plugin.cliargs import join_negative_values, number_list
+from emos_plugin.config import DEFAULT_GAMMA, PRESETS
 
 logger = logging.getLogger("emos_plugin")
-
-
-def _float_list(text: str) -> list[float]:
-    return [float(x) for x in text.replace(",", " ").split()]
+_float_list = number_list
 
 
 def add_train_parser(sub: argparse._SubParsersAction) -> None:
@@ -35,7 +33,8 @@ def add_train_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--steps-per-iteration", type=int, default=2048)
     p.add_argument("--warmup-iterations", type=int, default=80)
     p.add_argument("--evolutionary-iterations", type=int, default=20)
-    p.add_argument("--gamma", type=float, default=0.99)
+    p.add_argument("--gamma", type=float, default=DEFAULT_GAMMA,
+                   help=f"discount factor, in (0, 1] (default: {DEFAULT_GAMMA}, as EMOS())")
     p.add_argument("--wandb-mode", choices=["offline", "online", "disabled"], default=None,
                    help="default: $WANDB_MODE or offline")
     p.add_argument("--project", default="emos-plugin", help="wandb project")
@@ -53,19 +52,28 @@ def add_train_parser(sub: argparse._SubParsersAction) -> None:
                         "set (default: the preset's; the README's defaults table)")
     again = p.add_mutually_exclusive_group()
     again.add_argument("--resume", action="store_true",
-                       help="continue from --checkpoint-dir/latest.pt if it exists (same arguments as the first run)")
+                       help="continue from --checkpoint-dir/latest.pt if it exists (same arguments as the first run: "
+                            "another --seed, --preset, configuration or normalizer mode is refused)")
     again.add_argument("--overwrite", action="store_true",
                        help="start a new run even if --checkpoint-dir already holds a checkpoint (it is replaced); "
                             "without --resume or --overwrite such a folder is refused")
+    p.add_argument("--allow-config-change", action="store_true",
+                   help="with --resume: continue even if --seed, --preset, the configuration or the normalizer mode "
+                        "differ from the checkpoint's (each change is logged)")
+    p.add_argument("--allow-unsealed", action="store_true",
+                   help="with --resume: accept a checkpoint without a seal (its contents cannot be verified)")
     p.set_defaults(func=cmd_train)
 
 
-def check_checkpoint_dir(folder: Path, env: str, resume: bool, overwrite: bool) -> None:
+def check_checkpoint_dir(folder: Path, env: str, resume: bool, overwrite: bool,
+                         args: argparse.Namespace | None = None, config: dict | None = None) -> None:
     """Refuse a checkpoint folder that already holds a checkpoint unless ``resume`` or ``overwrite``.
 
-    With ``resume`` the checkpoint is read (its seal verified) and must be of ``env``. Raises
-    ``ValueError`` (one line naming --checkpoint-dir and what is there).
+    With ``resume`` the checkpoint is read (its seal verified; an unsealed one only with
+    ``args.allow_unsealed``), must be of ``env`` and, given ``args`` and ``config``, of the same run
+    (:func:`emos_plugin.cliargs.check_resume`). Raises ``ValueError`` (one line naming the option).
     """
+    from emos_plugin.cliargs import check_resume
     from emos_plugin.persistence import LATEST, describe_checkpoint, read_checkpoint
 
     latest = folder / LATEST
@@ -75,9 +83,12 @@ def check_checkpoint_dir(folder: Path, env: str, resume: bool, overwrite: bool) 
         raise ValueError(f"--checkpoint-dir {folder} already holds a checkpoint ({describe_checkpoint(latest)}); "
                          f"pass --resume to continue it or --overwrite to replace it with a new run")
     if resume:
-        trained_on = _trained_on(read_checkpoint(latest))
+        ckpt = read_checkpoint(latest, allow_unsealed=bool(getattr(args, "allow_unsealed", False)))
+        trained_on = _trained_on(ckpt)
         if trained_on != env:
             raise ValueError(f"--resume: {latest} was trained on {trained_on}, not --env {env}")
+        if args is not None and config is not None:
+            check_resume(ckpt, args, config, args.allow_config_change)
 
 
 def _config_overrides(args: argparse.Namespace) -> dict:
@@ -87,14 +98,15 @@ def _config_overrides(args: argparse.Namespace) -> dict:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from emos_plugin import EMOS
+    from emos_plugin.cliargs import train_config
     from emos_plugin.plotting import objective_names, plot_fronts, write_front_csv
-    from emos_plugin.config import preset_config
-    from emos_plugin.preflight import check_env_id, check_output_dir
+    from emos_plugin.preflight import check_output_dir, make_env
+    from emos_plugin.reference import check_ref_point, env_return_bound
     from emos_plugin.workers import check_parallel
 
+    config = train_config(args.preset, args.pop_size, _config_overrides(args))
     try:
-        check_parallel(args.workers, args.backend, args.address,
-                       preset_config(args.preset, args.pop_size, **_config_overrides(args)).member_normalizers)
+        check_parallel(args.workers, args.backend, args.address, config.member_normalizers)
     except ValueError as err:
         raise ValueError(f"--workers/--backend/--address: {err} (--member-normalizers)") from None
     need = args.warmup_iterations * args.pop_size * args.num_envs * args.steps_per_iteration
@@ -105,24 +117,28 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise ValueError("--resume needs --checkpoint-dir (the folder of latest.pt)")
     if args.overwrite and args.checkpoint_dir is None:
         raise ValueError("--overwrite needs --checkpoint-dir (the folder of latest.pt)")
-    check_env_id(args.env, "--env")  # before any folder is created
+    if (args.allow_config_change or args.allow_unsealed) and not args.resume:
+        raise ValueError("--allow-config-change and --allow-unsealed apply only with --resume")
+    probe = make_env(args.env, "--env")  # a bad id fails before any folder is created
+    bound = env_return_bound(probe)
+    probe.close()
+    ref = check_ref_point(args.ref_point if args.ref_point is not None else [-100.0] * len(bound), bound, "--ref-point")
     # every output location is created and test-written before anything trains
     out = check_output_dir(args.out, "--out")
     if (args.wandb_mode or os.environ.get("WANDB_MODE") or "offline") != "disabled":
         check_output_dir(out / "wandb", "--out (its wandb folder)")
     if args.checkpoint_dir is not None:
         check_checkpoint_dir(check_output_dir(args.checkpoint_dir, "--checkpoint-dir"), args.env, args.resume,
-                             args.overwrite)
+                             args.overwrite, args, config.to_dict())
     agent = EMOS(args.env, seed=args.seed, pop_size=args.pop_size, num_envs=args.num_envs,
                  steps_per_iteration=args.steps_per_iteration, warmup_iterations=args.warmup_iterations,
                  evolutionary_iterations=args.evolutionary_iterations, gamma=args.gamma,
                  log=args.wandb_mode != "disabled", wandb_mode=args.wandb_mode, wandb_dir=str(out),
                  project_name=args.project, progress_bar=not args.no_progress, preset=args.preset,
                  workers=args.workers, backend=args.backend, address=args.address, **_config_overrides(args))
-    ref = np.array(args.ref_point if args.ref_point is not None else [-100.0] * agent.reward_dim)
     agent.check_train_args(args.steps, ref)  # fail before training starts
     agent.train(args.steps, ref_point=ref, checkpoint_dir=args.checkpoint_dir, checkpoint_every=args.checkpoint_every,
-                resume=args.resume)
+                resume=args.resume, resume_changes=args.allow_config_change, allow_unsealed=args.allow_unsealed)
     front = np.array(agent.archive.evaluations)
     write_front_csv(front, out / "front.csv")
     plot_fronts({"EMOS": front}, out / "front.png",
@@ -166,12 +182,12 @@ def _population(ckpt: dict, members: str):
         raise CheckpointError(f"checkpoint key {err} is missing or incomplete") from None
 
 
-def _checkpoint_env(path: str, env: str | None) -> tuple[dict, Path]:
+def _checkpoint_env(path: str, env: str | None, allow_unsealed: bool = False) -> tuple[dict, Path]:
     """Read a checkpoint for ``evaluate``/``run`` and check that it was trained on ``env``."""
     from emos_plugin.persistence import read_checkpoint, resolve_checkpoint
 
     ckpt_path = resolve_checkpoint(path)
-    ckpt = read_checkpoint(ckpt_path)
+    ckpt = read_checkpoint(ckpt_path, allow_unsealed)
     trained_on = _trained_on(ckpt)
     if env is not None and env != trained_on:
         raise ValueError(f"{ckpt_path} was trained on {trained_on}, not {env}")
@@ -199,6 +215,7 @@ def add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="episode e starts from reset(seed=SEED+e)")
     p.add_argument("--ref-point", type=_float_list, default=None, help="hypervolume reference point (default: -100 each)")
     p.add_argument("--out", default=None, help="output folder (default: CHECKPOINT_DIR/evaluate)")
+    p.add_argument("--allow-unsealed", action="store_true", help="accept a checkpoint without a seal")
     p.set_defaults(func=cmd_evaluate)
 
 
@@ -211,11 +228,16 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1; got {args.episodes}")
-    ckpt, path = _checkpoint_env(args.checkpoint, args.env)
+    from emos_plugin.preflight import make_env
+    from emos_plugin.reference import check_ref_point, env_return_bound
+
+    ckpt, path = _checkpoint_env(args.checkpoint, args.env, args.allow_unsealed)
     pop = _population(ckpt, args.members)
-    ref = np.array(args.ref_point if args.ref_point is not None else [-100.0] * pop.reward_dim)
-    if ref.shape != (pop.reward_dim,):
-        raise ValueError(f"--ref-point must have {pop.reward_dim} values; got {ref.tolist()}")
+    probe = make_env(pop.env_id, "the checkpoint's env")
+    bound = env_return_bound(probe)
+    probe.close()
+    ref = check_ref_point(args.ref_point if args.ref_point is not None else [-100.0] * pop.reward_dim, bound,
+                          "--ref-point")
     out = check_output_dir(Path(args.out) if args.out else path.parent / "evaluate", "--out")
     returns = np.stack([evaluate_networks([m.network], pop.env_id, m.obs_stats, args.episodes, pop.gamma, args.seed)[0]
                         for m in pop.members])  # (P, E, m)
@@ -254,6 +276,7 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-steps", type=int, default=None, help="end the episode after this many steps (default: env's limit)")
     p.add_argument("--out", default=None, help="output folder (default: CHECKPOINT_DIR/run)")
     p.add_argument("--video", default=None, help="also write an MP4 of the episode (needs off-screen MuJoCo rendering)")
+    p.add_argument("--allow-unsealed", action="store_true", help="accept a checkpoint without a seal")
     p.set_defaults(func=cmd_run)
 
 
@@ -293,9 +316,12 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     if args.max_steps is not None and args.max_steps < 1:
         raise ValueError(f"--max-steps must be >= 1; got {args.max_steps}")
-    ckpt, path = _checkpoint_env(args.checkpoint, args.env)
+    try:
+        weights = parse_schedule(args.schedule) if args.schedule else args.weights
+    except ValueError as err:
+        raise ValueError(f"--schedule {args.schedule!r}: {err}") from None
+    ckpt, path = _checkpoint_env(args.checkpoint, args.env, args.allow_unsealed)
     pop = _population(ckpt, args.members)
-    weights = parse_schedule(args.schedule) if args.schedule else args.weights
     for step, w in getattr(weights, "breakpoints", []):  # every breakpoint, not only those an episode reaches
         try:
             check_weights(w, pop.reward_dim)
@@ -356,7 +382,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(join_negative_values(sys.argv[1:] if argv is None else argv))
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args) or 0)

@@ -14,6 +14,7 @@ SELECTION_SCALES = ("raw", "range")
 CROSSOVER_MODES = ("any", "related")
 CHILD_WEIGHTS = ("slot", "gap")
 FITNESS_MODES = ("thesis", "hv-contribution")
+DEFAULT_GAMMA = 0.99  # discount factor of EMOS() and `emos train` (the benchmark protocol's)
 CHILD_ACCEPTANCES = ("always", "hypervolume")
 REPLACEMENTS = ("weakest", "dominated")
 

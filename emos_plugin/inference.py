@@ -95,7 +95,7 @@ def piecewise_schedule(breakpoints: Sequence[tuple[int, Sequence[float]]]) -> Ca
     Steps t count from 0 at the episode start; the first breakpoint must start at 0, e.g.
     ``[(0, (1, 0)), (500, (0, 1))]`` moves from the first objective to the second at step 500.
     """
-    points = sorted((int(t), np.asarray(w, dtype=np.float64)) for t, w in breakpoints)
+    points = sorted(((int(t), np.asarray(w, dtype=np.float64)) for t, w in breakpoints), key=lambda p: p[0])
     if not points or points[0][0] != 0:
         raise ValueError("a schedule needs a breakpoint at step 0")
     starts = np.array([t for t, _ in points])
@@ -120,6 +120,9 @@ def parse_schedule(text: str) -> Callable[[int], np.ndarray]:
             breakpoints.append((int(step), [float(x) for x in weights.split(",")]))
         except ValueError:
             raise ValueError(f"schedule entry {part!r} must look like STEP:W1,W2 (e.g. '0:1,0;500:0,1')") from None
+        if len(breakpoints) > 1 and breakpoints[-1][0] <= breakpoints[-2][0]:
+            raise ValueError(f"schedule steps must increase from entry to entry; entry {part!r} starts at step "
+                             f"{breakpoints[-1][0]}, not after step {breakpoints[-2][0]} (e.g. '0:1,0;500:0,1')")
     return piecewise_schedule(breakpoints)
 
 

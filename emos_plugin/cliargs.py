@@ -1,0 +1,85 @@
+"""Argument types and checks of the ``emos`` command line that run before anything is built.
+
+- :func:`number_list`: the type of ``--ref-point``, ``--weights`` and ``--target`` (comma- or
+  space-separated numbers; a bad value is one line naming the option).
+- :func:`join_negative_values`: ``--ref-point -100,-100`` is read as the option's value, not as an
+  unknown option (argparse takes a token starting with '-' for an option unless it is one plain number).
+- :func:`check_resume`: ``--resume`` into a checkpoint of another run is refused, naming what differs.
+- :func:`train_config`: the EMOS configuration of ``emos train``'s options, an error blamed on the option.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+from typing import Optional, Sequence
+
+NUMBER_LIST_OPTIONS = ("--ref-point", "--weights", "--target")
+_NEGATIVE_VALUE = re.compile(r"^-(\d|\.\d|inf|nan)", re.IGNORECASE)
+
+
+def number_list(text: str) -> list[float]:
+    """Comma- or space-separated numbers, e.g. ``"-100,-100"``; ``argparse.ArgumentTypeError`` otherwise."""
+    parts = text.replace(",", " ").split()
+    try:
+        values = [float(x) for x in parts]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers (e.g. -100,-100); got {text!r}") from None
+    if not values:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers (e.g. -100,-100); got {text!r}")
+    return values
+
+
+def join_negative_values(argv: Sequence[str], options: Sequence[str] = NUMBER_LIST_OPTIONS) -> list[str]:
+    """``[..., "--ref-point", "-100,-100", ...]`` -> ``[..., "--ref-point=-100,-100", ...]`` for ``options``.
+
+    Only a value that starts with '-' followed by a digit, '.', ``inf`` or ``nan`` is joined, so a
+    missing value before the next option (``--ref-point --seed 1``) still fails as a missing value.
+    """
+    out, args = [], list(argv)
+    i = 0
+    while i < len(args):
+        tok = args[i]
+        if tok in options and i + 1 < len(args) and _NEGATIVE_VALUE.match(args[i + 1]):
+            out.append(f"{tok}={args[i + 1]}")
+            i += 2
+            continue
+        out.append(tok)
+        i += 1
+    return out
+
+
+def check_resume(ckpt: dict, args: argparse.Namespace, config: dict, allow_changes: bool) -> None:
+    """Refuse ``--resume`` into ``ckpt`` when the command line describes another run (``ValueError``, one line).
+
+    The sizes (--pop-size, --num-envs, --steps-per-iteration) must match; a change of --seed,
+    --preset, the EMOS configuration ``config`` (e.g. --member-normalizers), --gamma,
+    --warmup-iterations or --evolutionary-iterations is refused unless ``allow_changes``
+    (--allow-config-change); the library logs the changes when it restores the checkpoint.
+    """
+    from emos_plugin.persistence import refuse_or_log_differences, run_differences
+
+    saved = ckpt.get("init_args") if isinstance(ckpt.get("init_args"), dict) else {}
+    sizes = {"pop_size": ("--pop-size", args.pop_size), "num_envs": ("--num-envs", args.num_envs),
+             "steps_per_iteration": ("--steps-per-iteration", args.steps_per_iteration)}
+    bad = [f"{opt} {value} (checkpoint: {saved.get(k)!r})" for k, (opt, value) in sizes.items() if saved.get(k) != value]
+    if bad:
+        raise ValueError(f"--resume: the checkpoint cannot continue with {', '.join(bad)}: these sizes cannot change")
+    init = {"seed": args.seed, "gamma": args.gamma, "warmup_iterations": args.warmup_iterations,
+            "evolutionary_iterations": args.evolutionary_iterations}
+    try:
+        refuse_or_log_differences(run_differences(ckpt, init, config, args.preset), allow_changes)
+    except ValueError as err:
+        raise ValueError(f"--resume: {err}") from None
+
+
+def train_config(preset: str, pop_size: int, overrides: dict):
+    """:func:`~emos_plugin.config.preset_config` of ``emos train``'s options; ``ValueError`` naming the option to blame."""
+    from emos_plugin.config import preset_config
+
+    try:
+        return preset_config(preset, pop_size, **overrides)
+    except ValueError as err:
+        if str(err).startswith("pop_size"):
+            raise ValueError(f"--pop-size {pop_size}: {err}") from None
+        raise ValueError(f"--preset {preset} with --pop-size {pop_size}: {err}") from None

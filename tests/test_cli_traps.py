@@ -1,0 +1,128 @@
+"""Command-line traps: negative and malformed number lists, the option blamed for a bad value, a resume into
+another run, an unsealed checkpoint, one default gamma; each refused before any folder or wandb run is made."""
+
+import inspect
+
+import pytest
+import torch
+
+from emos_plugin import EMOS
+from emos_plugin import persistence as P
+from emos_plugin.cli import build_parser, main
+from emos_plugin.cliargs import join_negative_values
+from emos_plugin.config import DEFAULT_GAMMA
+
+TINY = ["--env", "mo-hopper-2d-v4", "--pop-size", "3", "--num-envs", "2", "--steps-per-iteration", "32",
+        "--warmup-iterations", "1", "--evolutionary-iterations", "1", "--no-progress"]
+WARMUP = 1 * 3 * 2 * 32
+
+
+def _fails(argv, capsys) -> str:
+    with pytest.raises(SystemExit) as err:
+        main(argv)
+    assert err.value.code == 2
+    return capsys.readouterr().err
+
+
+def test_negative_reference_point_is_read_as_the_value():
+    argv = ["train", "--env", "e", "--steps", "1", "--ref-point", "-100,-100", "--seed", "3"]
+    args = build_parser().parse_args(join_negative_values(argv))
+    assert args.ref_point == [-100.0, -100.0] and args.seed == 3
+    assert join_negative_values(["--ref-point", "--seed", "1"]) == ["--ref-point", "--seed", "1"]  # still missing
+    assert join_negative_values(["--target", "-.5,-1e3"]) == ["--target=-.5,-1e3"]
+
+
+def test_negative_reference_point_reaches_the_later_checks(tmp_path, capsys):
+    err = _fails(["train", *TINY, "--steps", "10", "--ref-point", "-100,-100", "--out", str(tmp_path / "r"),
+                  "--wandb-mode", "offline"], capsys)
+    assert "expected one argument" not in err and "total_timesteps must be >= 192" in err
+
+
+def test_malformed_number_list_names_the_option(tmp_path, capsys):
+    err = _fails(["train", *TINY, "--steps", "1000", "--ref-point", "a,b", "--out", str(tmp_path / "r")], capsys)
+    assert "argument --ref-point: expected comma-separated numbers (e.g. -100,-100); got 'a,b'" in err
+    assert "_float_list" not in err and "number_list" not in err
+
+
+def test_pop_size_out_of_range_is_blamed_on_pop_size(tmp_path, capsys):
+    err = _fails(["train", *TINY[:2], "--pop-size", "1", "--steps", "100000", "--out", str(tmp_path / "r")], capsys)
+    assert "--pop-size 1: pop_size must be an integer >= 3; got 1" in err and "--workers" not in err
+    assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("ref, needle", [("-100,-100,-100", "got 3 value(s)"), ("nan,-100", "non-finite"),
+                                         ("1e9,1e9", "got [1e+09, 1e+09]")])
+def test_bad_reference_point_is_refused_before_any_folder_or_wandb_run(tmp_path, capsys, ref, needle):
+    out = tmp_path / "r"
+    err = _fails(["train", *TINY, "--steps", "10000", f"--ref-point={ref}", "--out", str(out),
+                  "--wandb-mode", "offline"], capsys)
+    assert "--ref-point must be 2 finite numbers (one per objective), each below the largest return" in err
+    assert needle in err
+    assert not out.exists()  # no output folder, so no wandb run under it
+
+
+def test_schedule_with_a_repeated_step_is_one_line_naming_the_option(tmp_path, capsys):
+    err = _fails(["run", str(tmp_path / "missing"), "--schedule", "0:1,0;0:0,1"], capsys)
+    assert "--schedule '0:1,0;0:0,1': schedule steps must increase from entry to entry" in err
+    assert "ambiguous" not in err
+    err = _fails(["run", str(tmp_path / "missing"), "--schedule", "0:1,0;500:0,1;200:1,0"], capsys)
+    assert "entry '200:1,0' starts at step 200, not after step 500" in err
+
+
+def test_one_default_gamma_for_the_command_line_and_the_api():
+    api = inspect.signature(EMOS.__init__).parameters["gamma"].default
+    cli = build_parser().parse_args(["train", "--env", "e", "--steps", "1"]).gamma
+    assert api == cli == DEFAULT_GAMMA == 0.99
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """The checkpoint folder of a finished tiny `emos train` run (seed 0, default preset, shared normalizers)."""
+    root = tmp_path_factory.mktemp("cli-run")
+    argv = ["train", *TINY, "--steps", str(WARMUP + 128), "--out", str(root / "out"), "--wandb-mode", "disabled",
+            "--checkpoint-dir", str(root / "ckpt")]
+    assert main(argv) == 0
+    return root, argv
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("change, needle", [
+    (["--seed", "1"], "seed 0 -> 1"),
+    (["--preset", "thesis"], "preset 'default' -> 'thesis'"),
+    (["--member-normalizers"], "emos_config.member_normalizers False -> True"),
+])
+def test_resume_refuses_another_run_before_wandb_unless_allowed(finished, tmp_path, capsys, caplog, change, needle):
+    root, argv = finished
+    wandb_dir = tmp_path / "out"
+    resume = [*argv[:argv.index("--out")], "--out", str(wandb_dir), "--wandb-mode", "offline",
+              "--checkpoint-dir", str(root / "ckpt"), "--resume"]
+    before = (root / "ckpt" / P.LATEST).read_bytes()
+    err = _fails([*resume, *change], capsys)
+    assert f"--resume: the checkpoint is of a different run (checkpoint -> this run: " in err and needle in err
+    assert "--allow-config-change" in err
+    assert not list(wandb_dir.glob("wandb/*run-*"))  # no wandb run was opened
+    assert (root / "ckpt" / P.LATEST).read_bytes() == before
+    allowed = [*resume[:resume.index("--wandb-mode")], "--wandb-mode", "disabled",
+               *resume[resume.index("--checkpoint-dir"):], *change, "--allow-config-change"]
+    ckpt_copy = tmp_path / "ckpt"
+    ckpt_copy.mkdir()
+    (ckpt_copy / P.LATEST).write_bytes(before)
+    allowed[allowed.index(str(root / "ckpt"))] = str(ckpt_copy)
+    assert main(allowed) == 0  # the finished run resumes at its end: nothing left to train
+    assert "resuming with changed settings (checkpoint -> this run)" in caplog.text and needle in caplog.text
+
+
+@pytest.mark.slow
+def test_resume_from_an_unsealed_checkpoint_needs_the_flag(finished, tmp_path, capsys):
+    root, argv = finished
+    ckpt = torch.load(root / "ckpt" / P.LATEST, weights_only=True)
+    del ckpt["seal"]
+    (tmp_path / "ckpt").mkdir()
+    torch.save(ckpt, tmp_path / "ckpt" / P.LATEST)
+    resume = [*argv[:argv.index("--out")], "--out", str(tmp_path / "out"), "--wandb-mode", "disabled",
+              "--checkpoint-dir", str(tmp_path / "ckpt"), "--resume"]
+    err = _fails(resume, capsys)
+    assert "has no seal (digest), so its contents cannot be verified; not loaded" in err and "--allow-unsealed" in err
+    assert main([*resume, "--allow-unsealed"]) == 0
+    err = _fails([*resume[:-1], "--allow-unsealed"], capsys)
+    assert "--allow-config-change and --allow-unsealed apply only with --resume" in err
