@@ -21,7 +21,7 @@ from typing import Callable, Sequence
 
 from tqdm.auto import tqdm
 
-from benchmarks.runner import RunTask, run_one
+from benchmarks.runner import RunTask, remove_wandb_leftovers, run_one
 from benchmarks.store import ResultsStore
 from emos_plugin import lifecycle
 from emos_plugin.workers import init_ray
@@ -72,6 +72,7 @@ def _kill(slot: _Slot) -> None:
         slot.proc.kill()
     slot.proc.join(10)
     slot.conn.close()
+    remove_wandb_leftovers(slot.task)  # a killed run's wandb folder is incomplete; a rerun makes a new one
 
 
 def _crashed(slot: _Slot) -> dict:
@@ -146,6 +147,7 @@ def run_local(tasks: Sequence[RunTask], store: ResultsStore, workers: int | None
             _drained(pending, store)
             while pending and len(running) < workers:
                 task = pending.pop(0)
+                remove_wandb_leftovers(task)  # of an attempt killed with an earlier runner
                 recv, send = ctx.Pipe(duplex=False)
                 proc = lifecycle.process(ctx, _worker, (task, level, target), passed=(send,),
                                        name=f"bench-{task.run_id}")

@@ -6,10 +6,13 @@ import logging
 import os
 import platform
 import random
+import re
+import shutil
 import time
 import traceback
 from dataclasses import asdict, dataclass, field
 from functools import partial
+from pathlib import Path
 from typing import Callable
 
 import mo_gymnasium as mo_gym
@@ -196,6 +199,43 @@ def _init_wandb(task: RunTask):
                       reinit="finish_previous")
 
 
+def _wandb_marker(task: RunTask) -> Path:
+    """File naming the wandb folder of ``task``'s run while it is open (removed when the run finishes its wandb run)."""
+    name = re.sub(r"[^A-Za-z0-9_.-]", "_", task.run_id)
+    return Path(task.wandb_dir or os.getcwd()) / f".{name}.wandb-run"
+
+
+def start_wandb(task: RunTask):
+    """:func:`_init_wandb`, then write the run's wandb folder into :func:`_wandb_marker` (so that a killed run's
+    folder can be found and removed: :func:`remove_wandb_leftovers`)."""
+    run = _init_wandb(task)
+    folder = Path(run.dir).parent if getattr(run, "dir", None) and task.wandb_mode != "disabled" else None
+    if folder is not None and folder.is_dir():
+        marker = _wandb_marker(task)
+        tmp = marker.with_name(marker.name + ".tmp")
+        tmp.write_text(str(folder))
+        os.replace(tmp, marker)
+    return run
+
+
+def remove_wandb_leftovers(task: RunTask) -> Path | None:
+    """Remove the wandb folder of a run of ``task`` that was killed (its marker is still there); returns it.
+
+    Only a folder inside the marker's folder is removed; a finished run removes its own marker.
+    """
+    marker = _wandb_marker(task)
+    try:
+        folder = Path(marker.read_text().strip())
+    except OSError:
+        return None
+    root = marker.parent.resolve()
+    if folder.is_dir() and root in folder.resolve().parents:
+        shutil.rmtree(folder, ignore_errors=True)
+        logger.info("removed the wandb folder %s of the killed run %s", folder, task.run_id)
+    marker.unlink(missing_ok=True)
+    return folder
+
+
 def seed_everything(seed: int) -> None:
     """Seed python, numpy and torch (CAPQL/GPI-LS draw from torch's global generator)."""
     import torch as th
@@ -228,7 +268,7 @@ def run_one(task: RunTask, on_eval: EvalHook | None = None) -> dict:
     try:
         if task.steps is None and task.minutes is None:
             raise ValueError("no budget: give steps or minutes")
-        run = _init_wandb(task)
+        run = start_wandb(task)
         seed_everything(task.seed)
         adapter = make_adapter(task.algo, task.env, task.seed)
         total = adapter.total_steps(task.steps, task.minutes)
@@ -268,4 +308,5 @@ def run_one(task: RunTask, on_eval: EvalHook | None = None) -> dict:
         if run is not None:
             run.summary.update({"status": record["status"], "steps_per_second": record.get("steps_per_second")})
             run.finish(exit_code=0 if record["status"] == "finished" else 1)
+            _wandb_marker(task).unlink(missing_ok=True)  # a complete wandb run: kept
     return record

@@ -32,3 +32,15 @@ class SlowToUnpickle:
 
     def __reduce__(self):
         return (_slow_to_load, ())
+
+
+def open_wandb_then_die_on_seed_1(task):
+    """Seed 1 dies by SIGKILL right after run_one opened its wandb run; other seeds run normally."""
+    if task.seed == 1:
+        import benchmarks.runner as runner
+
+        def die(seed):
+            os.kill(os.getpid(), signal.SIGKILL)
+        runner.seed_everything = die  # run_one's next step after wandb.init
+        return runner.run_one(task)
+    return run_one(task)

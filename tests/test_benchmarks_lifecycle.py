@@ -91,6 +91,18 @@ def test_a_worker_killed_by_a_signal_fails_only_its_run(tmp_path):
     assert len(store.records()) == 3
 
 
+def test_a_killed_run_leaves_no_wandb_folder_and_a_finished_one_keeps_its_own(tmp_path):
+    store = ResultsStore(tmp_path / "grid")
+    wandb_dir = tmp_path / "wb"
+    wandb_dir.mkdir()
+    tasks = [_tiny(s, wandb_mode="offline", wandb_dir=str(wandb_dir)) for s in (0, 1)]
+    records = run_local(tasks, store, workers=1, progress=False, target=lifecycle_targets.open_wandb_then_die_on_seed_1)
+    assert {r["task"]["seed"]: r["status"] for r in records} == {0: "finished", 1: "failed"}
+    runs = sorted((wandb_dir / "wandb").glob("offline-run-*"))
+    assert len(runs) == 1  # seed 0's; seed 1's half-written folder was removed with its run
+    assert list(runs[0].glob("*.wandb")) and not list(wandb_dir.glob(".*.wandb-run*"))
+
+
 def test_a_run_past_its_timeout_is_killed_and_recorded(tmp_path):
     store = ResultsStore(tmp_path)
     # the hanging run (seed 1) gets 0.25 min; the finishing one (seed 0) a limit no load reaches
