@@ -191,8 +191,48 @@ def _colors(labels: list[str]) -> dict:
     return {lab: cycle[i % len(cycle)] for i, lab in enumerate(labels)}
 
 
-def plot_curves(ev, env: str, budget: str, path: Path, thesis_dir: Path | None, thesis_key: str | None) -> Path:
-    """HV / EUM / sparsity versus steps (top) and training minutes (bottom), mean and 95% CI over seeds."""
+def report_colors(ev) -> dict:
+    """One colour per algorithm label for every figure of a report (its labels and the thesis's algorithms)."""
+    return _colors(sorted(set(ev["label"]) | set(THESIS_ALGOS)))
+
+
+def _isolated(values: np.ndarray) -> np.ndarray:
+    """Indices of the finite values without a finite neighbour: a line through them draws nothing."""
+    v = np.isfinite(np.asarray(values, dtype=float))
+    left = np.concatenate([[False], v[:-1]])
+    right = np.concatenate([v[1:], [False]])
+    return np.flatnonzero(v & ~left & ~right)
+
+
+def _line(ax, x, y, style: str, **kw) -> bool:
+    """``ax.plot`` with a marker on every isolated point (a single evaluation is a dot, not an invisible line);
+    returns whether any point was drawn as a marker."""
+    iso = _isolated(y)
+    if len(iso):
+        kw.setdefault("marker", "o")
+        kw.update(markevery=[int(i) for i in iso], ms=kw.get("ms", 6))
+    ax.plot(x, y, style, **kw)
+    return bool(len(iso))
+
+
+def curves_title(env: str, budget: str, thesis: bool, other: bool, dots: bool) -> str:
+    """Title of a curves figure naming only what it draws."""
+    parts = [f"{env}, budget {budget}: mean over seeds, 95% CI band where 2+ seeds"]
+    if thesis:
+        parts.append("thesis curves dashed (labelled 'thesis')")
+    if other:
+        parts.append("runs of other step budgets dash-dotted")
+    if dots:
+        parts.append("single evaluations as dots")
+    return "; ".join(parts)
+
+
+def plot_curves(ev, env: str, budget: str, path: Path, thesis_dir: Path | None, thesis_key: str | None,
+                colors: dict | None = None) -> Path:
+    """HV / EUM / sparsity versus steps (top) and training minutes (bottom), mean and 95% CI over seeds.
+
+    ``colors`` (label -> colour; default :func:`report_colors` of ``ev``) keeps an algorithm's colour
+    across figures."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -201,7 +241,8 @@ def plot_curves(ev, env: str, budget: str, path: Path, thesis_dir: Path | None, 
     g = ev[(ev["env"] == env) & (ev["budget"] == budget)]
     keys = sorted({(lab, proto) for lab, proto in zip(g["label"], g["protocol"])})
     other = _other_step_runs(ev, env, budget)
-    colors = _colors(sorted(set(g["label"]) | set(other["label"]) | set(THESIS_ALGOS)))
+    colors = colors if colors is not None else report_colors(ev)
+    drew = {"thesis": False, "other": False, "dots": False}
     fig, axes = plt.subplots(2, 3, figsize=(15, 8))
     for col, metric in enumerate(CURVE_METRICS):
         for row, (xcol, xlabel, scale) in enumerate((("global_step", "environment steps", 1.0),
@@ -219,7 +260,7 @@ def plot_curves(ev, env: str, budget: str, path: Path, thesis_dir: Path | None, 
                 x, mean, half = band(curves)
                 name = curve_label(lab, proto)
                 ls = ":" if proto == "raw-obs" else "-"
-                ax.plot(x, mean, ls, color=colors[lab], label=f"{name} (n={len(curves)})", lw=2)
+                drew["dots"] |= _line(ax, x, mean, ls, color=colors[lab], label=f"{name} (n={len(curves)})", lw=2)
                 if np.isfinite(half).any():
                     ax.fill_between(x, mean - half, mean + half, color=colors[lab], alpha=0.15)
                 shown.extend(mean)
@@ -231,7 +272,9 @@ def plot_curves(ev, env: str, budget: str, path: Path, thesis_dir: Path | None, 
                                   "global_step").groupby("run_id") if len(r) > 1]
                     if curves:
                         x, mean, _ = band(curves)
-                        ax.plot(x, mean, "-.", color=colors[lab], lw=1.5, label=f"{lab} ({b} runs, n={len(curves)})")
+                        drew["dots"] |= _line(ax, x, mean, "-.", color=colors[lab], lw=1.5,
+                                              label=f"{lab} ({b} runs, n={len(curves)})")
+                        drew["other"] = True
                         shown.extend(mean)
             if row == 0 and thesis_dir is not None and thesis_key:
                 for lab, algo in THESIS_ALGOS.items():
@@ -242,6 +285,7 @@ def plot_curves(ev, env: str, budget: str, path: Path, thesis_dir: Path | None, 
                     if keep.any():
                         ax.plot(tc[0][keep], tc[1][keep], "--", marker="x", ms=5, color=colors[lab],
                                 label=f"thesis {lab}")
+                        drew["thesis"] = True
                         shown.extend(tc[1][keep])
             if shown:  # axes follow the means; wide 2-seed CI bands are cut at the frame
                 lo, hi = float(np.nanmin(shown)), float(np.nanmax(shown))
@@ -252,8 +296,7 @@ def plot_curves(ev, env: str, budget: str, path: Path, thesis_dir: Path | None, 
             ax.grid(alpha=0.3)
             if row == 0 and col == 0:
                 ax.legend(fontsize=7)
-    fig.suptitle(f"{env}, budget {budget}: mean and 95% CI over seeds; thesis curves dashed (labelled 'thesis'); "
-                 "runs of other step budgets dash-dotted")
+    fig.suptitle(curves_title(env, budget, drew["thesis"], drew["other"], drew["dots"]))
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=80)
@@ -271,16 +314,19 @@ def _other_step_runs(ev, env: str, budget: str):
     return ev[(ev["env"] == env) & ev["budget"].isin(other) & (ev["protocol"] != "raw-obs")]
 
 
-def plot_best_fronts(ev, env: str, budget: str, path: Path) -> Path:
-    """Final front of the best-EUM run of every algorithm (and protocol) on ``env``."""
+def plot_best_fronts(ev, env: str, budget: str, path: Path, colors: dict | None = None) -> Path:
+    """Final front of the best-EUM run of every algorithm (and protocol) on ``env``, each in its report colour."""
     from emos_plugin.plotting import plot_fronts
 
+    colors = colors if colors is not None else report_colors(ev)
     g = ev[(ev["env"] == env) & (ev["budget"] == budget) & ev["final"]]
-    fronts = {}
+    fronts, front_colors = {}, {}
     for (lab, proto), rows in g.groupby(["label", "protocol"]):
         best = rows.loc[rows["eum"].idxmax()]
-        fronts[f"{curve_label(lab, proto)} (seed {best['seed']}, EUM {best['eum']:.1f})"] = np.asarray(best["front"])
-    return plot_fronts(fronts, path, title=f"{env}, {budget}: best-EUM front per algorithm")
+        key = f"{curve_label(lab, proto)} (seed {best['seed']}, EUM {best['eum']:.1f})"
+        fronts[key], front_colors[key] = np.asarray(best["front"]), colors[lab]
+    return plot_fronts(fronts, path, title=f"{env}, {budget}: final front of each algorithm's best-EUM run",
+                       colors=front_colors)
 
 
 def build_report(dirs: str | Path | list, out: str | Path | None = None, thesis_dir: str | Path | None = None,
@@ -301,6 +347,7 @@ def build_report(dirs: str | Path | list, out: str | Path | None = None, thesis_
     given = json.loads(Path(igd_reference).read_text()) if igd_reference is not None else None
     refs = igd_references(ev, given)
     ev = add_igd(ev, refs)
+    colors = report_colors(ev)
     parts = ["# Benchmark report", "", (f"Results folder: `{dir_}`" if dir_ is not None else "Results folders: " + ", ".join(f"`{d}`" for d in dirs)
              + " (a run in several: the last one's)") + f"; {len(records)} finished runs.", "",
              "IGD reference fronts (fixed for this report, written to `igd_reference.json`): "
@@ -309,10 +356,11 @@ def build_report(dirs: str | Path | list, out: str | Path | None = None, thesis_
     for budget in sorted(ev["budget"].unique()):
         for env in sorted(ev[ev["budget"] == budget]["env"].unique()):
             tag = f"{env}_{budget}"
-            c = plot_curves(ev, env, budget, out / f"curves_{tag}.png", thesis, env_cfg.get(env, {}).get("thesis_curves"))
-            f = plot_best_fronts(ev, env, budget, out / f"front_{tag}.png")
+            c = plot_curves(ev, env, budget, out / f"curves_{tag}.png", thesis, env_cfg.get(env, {}).get("thesis_curves"),
+                            colors)
+            f = plot_best_fronts(ev, env, budget, out / f"front_{tag}.png", colors)
             parts += [f"### {env}, {budget}", "", f"![curves]({c.name})", "", f"![fronts]({f.name})", ""]
-        parts += [candidates_note(ev, budget), summary_table(ev, runs, budget), paired_table(ev, budget),
+        parts += [candidates_note(ev, budget), summary_table(ev, runs, budget), paired_table(ev, budget, runs=runs),
                   runs_table(ev, runs, budget)]
     csv = ev.assign(front=[json.dumps(f) for f in ev["front"]]).to_csv(index=False)
     atomic_write_text(out / "evaluations_igd.csv", csv)

@@ -9,6 +9,21 @@ from benchmarks.stats import compare
 TABLE_METRICS = ("hypervolume", "eum", "sparsity", "cardinality", "igd")
 PAIRED_METRICS = ("hypervolume", "eum", "cardinality", "sparsity", "igd")
 DIGITS = {"hypervolume": 0, "eum": 1, "sparsity": 1, "cardinality": 1, "igd": 2}
+EQUAL_BUDGET_TOLERANCE = 0.05  # mean training steps within 5% of each other count as one budget
+UNEQUAL = "⚠"
+
+
+def unequal_steps(a: float, b: float, budget: str, tolerance: float = EQUAL_BUDGET_TOLERANCE) -> bool:
+    """True when, under a step budget (``steps...``), two mean training-step counts differ by more than
+    ``tolerance`` of the larger (a wall-clock budget's runs train different step counts by design)."""
+    if not budget.startswith("steps") or not (np.isfinite(a) and np.isfinite(b)) or max(a, b) <= 0:
+        return False
+    return abs(a - b) > tolerance * max(a, b)
+
+
+def mean_train_steps(runs, run_ids) -> float:
+    """Mean training steps of the runs ``run_ids`` (NaN without any)."""
+    return mean_ci(runs[runs["run_id"].isin(list(run_ids))]["train_steps"])[0]
 
 
 def curve_label(label: str, protocol: str) -> str:
@@ -57,17 +72,27 @@ def summary_table(ev, runs, budget: str) -> str:
     lines = [f"#### Budget `{budget}` (final evaluation of each run; mean ± 95% t interval over seeds)", "",
              "| env | algorithm | seeds | train steps | own eval steps | train min | steps/s | "
              + " | ".join(TABLE_METRICS) + " |", "|---|---|---|---|---|---|---|" + "---|" * len(TABLE_METRICS)]
+    most = {env: max((mean_train_steps(runs, rows["run_id"]) for _, rows in ge.groupby(["label", "protocol"])),
+                     default=float("nan")) for env, ge in g.groupby("env")}
+    flagged = []
     for (env, lab, proto), rows in g.groupby(["env", "label", "protocol"]):
         r = runs[runs["run_id"].isin(rows["run_id"])]
         steps, _, n = mean_ci(r["train_steps"])
         evals = mean_ci(r["eval_steps"])[0]
         sps, sps_h, _ = mean_ci(r["steps_per_second"])
         cells = [_fmt(*mean_ci(rows[m])[:2], DIGITS[m]) for m in TABLE_METRICS]
-        lines.append(f"| {env} | {curve_label(lab, proto)} | {n} | {_int(steps)} | {_int(evals)} | "
+        flag = f" {UNEQUAL}" if unequal_steps(steps, most[env], budget) else ""
+        if flag:
+            flagged.append(f"{curve_label(lab, proto)} on {env} ({_int(steps)} of {_int(most[env])})")
+        lines.append(f"| {env} | {curve_label(lab, proto)} | {n} | {_int(steps)}{flag} | {_int(evals)} | "
                      f"{mean_ci(r['train_seconds'] / 60.0)[0]:.1f} | {_fmt(sps, sps_h, 1)} | " + " | ".join(cells) + " |")
     lines += ["", "train steps: real steps of the training envs; own eval steps: env steps of the algorithm's own "
               "evaluations during training (not in the budget; the benchmark's evaluations are not counted for "
               "anyone)."]
+    if flagged:
+        lines += ["", f"{UNEQUAL} unequal budgets under one label: trained more than "
+                  f"{EQUAL_BUDGET_TOLERANCE:.0%} fewer steps than the env's most-trained algorithm, so its row is "
+                  f"not an equal-budget comparison: " + "; ".join(flagged) + "."]
     return "\n".join(lines) + "\n"
 
 
@@ -79,9 +104,12 @@ def _fmt_paired(p, digits: int) -> tuple[str, str]:
     return est, ("n/a (1 seed)" if p.n < 2 else ci.replace("inf", "∞"))
 
 
-def paired_table(ev, budget: str, focus_algos: tuple = ("emos",)) -> str:
+def paired_table(ev, budget: str, focus_algos: tuple = ("emos",), runs=None) -> str:
     """Per-seed paired comparisons (same env, same seed) of every focus algorithm (label of an ``algo`` in
-    ``focus_algos``) against every other algorithm on the benchmark's protocol (raw-obs rows excluded)."""
+    ``focus_algos``) against every other algorithm on the benchmark's protocol (raw-obs rows excluded).
+
+    With ``runs`` (the run table) a pair whose mean training steps differ by more than
+    :data:`EQUAL_BUDGET_TOLERANCE` has its verdict flagged as an unequal-budget comparison."""
     g = _finals(ev, budget)
     g = g[g["protocol"] != "raw-obs"]
     lines = [f"#### Budget `{budget}`: paired comparisons (same env and seed)", "",
@@ -101,6 +129,11 @@ def paired_table(ev, budget: str, focus_algos: tuple = ("emos",)) -> str:
                 seeds = sorted(set(pa.index) & set(pb.index))
                 if not seeds:
                     continue
+                flag = ""
+                if runs is not None:
+                    sa, sb = mean_train_steps(runs, pa.loc[seeds, "run_id"]), mean_train_steps(runs, pb.loc[seeds, "run_id"])
+                    if unequal_steps(sa, sb, budget):
+                        flag = f" {UNEQUAL} unequal budgets: {a} {_int(sa)}, {b} {_int(sb)} train steps"
                 for m in PAIRED_METRICS:
                     va, vb = pa.loc[seeds, m].to_numpy(float), pb.loc[seeds, m].to_numpy(float)
                     p = compare(m, va, vb)
@@ -108,7 +141,7 @@ def paired_table(ev, budget: str, focus_algos: tuple = ("emos",)) -> str:
                     d = DIGITS[m]
                     lines.append(f"| {env} | {m} | {a} | {b} | {','.join(map(str, seeds))} | "
                                  f"{'; '.join(f'{x:,.{d}f}' for x in va)} | {'; '.join(f'{x:,.{d}f}' for x in vb)} | "
-                                 f"{est} | {ci} | {p.verdict.replace('A', a, 1).replace('B', b, 1)} |")
+                                 f"{est} | {ci} | {p.verdict.replace('A', a, 1).replace('B', b, 1)}{flag} |")
     return "\n".join(lines) + "\n"
 
 

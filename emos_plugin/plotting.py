@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import csv
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -36,8 +36,11 @@ def write_front_csv(points: Sequence[np.ndarray], path: str | Path) -> Path:
 
 
 def plot_fronts(fronts: Mapping[str, Sequence[np.ndarray]], path: str | Path, title: str = "",
-                objective_names: Sequence[str] | None = None) -> Path:
-    """Scatter the fronts (label -> points) of 2 or 3 objectives into a PNG (atomic write)."""
+                objective_names: Sequence[str] | None = None, colors: Mapping[str, Any] | None = None) -> Path:
+    """Scatter the fronts (label -> points) of 2 or 3 objectives into a PNG (atomic write).
+
+    ``colors`` (label -> matplotlib colour) fixes a front's colour, e.g. the same algorithm's colour as in
+    other figures; labels without one take the next colour of matplotlib's cycle."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -52,11 +55,12 @@ def plot_fronts(fronts: Mapping[str, Sequence[np.ndarray]], path: str | Path, ti
         pts = np.atleast_2d(np.asarray(pts, dtype=float))
         if not len(pts) or pts.shape[1] == 0:
             continue
+        color = {"color": colors[label]} if colors and label in colors else {}
         if dim == 2:
             order = np.argsort(pts[:, 0])
-            ax.plot(pts[order, 0], pts[order, 1], "o-", label=label, alpha=0.8)
+            ax.plot(pts[order, 0], pts[order, 1], "o-", label=label, alpha=0.8, **color)
         else:
-            ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], label=label)
+            ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], label=label, **color)
     names = list(objective_names or [f"objective {i + 1}" for i in range(dim)])
     ax.set_xlabel(names[0])
     ax.set_ylabel(names[1])

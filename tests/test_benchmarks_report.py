@@ -162,3 +162,49 @@ def test_the_report_names_the_library_versions_and_which_runs_ran_on_each(tmp_pa
         store.save(r)
     md = (build_report(tmp_path / "res", tmp_path / "rep", thesis_dir=tmp_path / "no") / "report.md").read_text()
     assert f"- mujoco 4.1.0, numpy 2.4.6: EMOS on {ENV} seeds 1" in md
+
+
+def test_figures_keep_each_colour_draw_single_evaluations_say_what_is_drawn_and_tables_flag_unequal_budgets(
+        tmp_path, monkeypatch):
+    from pathlib import Path
+
+    from matplotlib.colors import to_rgba
+    from matplotlib.figure import Figure
+
+    figures = {}
+    real = Figure.savefig
+
+    def capture(self, fname, *args, **kwargs):
+        figures["front" if "front" in Path(fname).name else "curves"] = self
+        return real(self, fname, *args, **kwargs)
+    monkeypatch.setattr(Figure, "savefig", capture)
+    store = ResultsStore(tmp_path / "res")
+    for seed in (0, 1):  # EMOS trained 737 steps, the control 491 (one evaluation each) under one budget label
+        for r in (_record("emos", "EMOS", seed, "frozen-obs", {300: [[10, 0]], 737: [[100, 0], [0, 100]]}, 100.0),
+                  _record("control", "Control", seed, "frozen-obs", {491: [[50, 0], [0, 50 + seed]]}, 100.0)):
+            r["run_id"], r["task"]["budget_tag"] = r["run_id"].replace("min1", "steps800"), "steps800"
+            for e in r["evaluations"]:
+                e["budget"], e["run_id"] = "steps800", r["run_id"]
+            store.save(r)
+    md = (build_report(tmp_path / "res", tmp_path / "rep", thesis_dir=tmp_path / "none") / "report.md").read_text()
+
+    curves, fronts = figures["curves"], figures["front"]
+    lines = {ln.get_label().split(" (")[0]: ln for ln in curves.axes[0].get_lines()}
+    control = lines["Control"]
+    assert control.get_marker() == "o" and list(control.get_markevery()) == [0]  # one point: a dot, not a line
+    assert lines["EMOS"].get_markevery() is None  # a real curve stays a line
+    front_lines = {ln.get_label().split(" (")[0]: ln for ln in fronts.axes[0].get_lines()}
+    for label in ("EMOS", "Control"):  # one colour per algorithm in both figures
+        assert to_rgba(front_lines[label].get_color()) == to_rgba(lines[label].get_color())
+    assert to_rgba(lines["EMOS"].get_color()) != to_rgba(lines["Control"].get_color())
+    title = curves._suptitle.get_text()
+    assert "thesis" not in title and "other step budgets" not in title and "single evaluations as dots" in title
+    assert "best-EUM run" in fronts.axes[0].get_title()
+
+    row = next(ln for ln in md.splitlines() if ln.startswith(f"| {ENV} | Control |"))
+    assert "| 491 ⚠ |" in row
+    assert "⚠ unequal budgets under one label" in md and "Control on mo-hopper-2d-v4 (491 of 737)" in md
+    emos_row = next(ln for ln in md.splitlines() if ln.startswith(f"| {ENV} | EMOS |"))
+    assert "737 |" in emos_row and "⚠" not in emos_row
+    paired = next(ln for ln in md.splitlines() if "| hypervolume | EMOS | Control |" in ln)
+    assert paired.endswith("⚠ unequal budgets: EMOS 737, Control 491 train steps |")
