@@ -15,7 +15,6 @@ from emos_plugin.cliargs import join_negative_values, number_list
 from emos_plugin.config import DEFAULT_GAMMA, PRESETS
 
 logger = logging.getLogger("emos_plugin")
-_float_list = number_list
 
 
 def add_train_parser(sub: argparse._SubParsersAction) -> None:
@@ -24,7 +23,7 @@ def add_train_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=int, required=True, help="total environment steps")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="runs/emos", help="output folder (default: runs/emos)")
-    p.add_argument("--ref-point", type=_float_list, default=None,
+    p.add_argument("--ref-point", type=number_list, default=None,
                    help="hypervolume reference point, e.g. '-100,-100' (default: -100 per objective)")
     p.add_argument("--pop-size", type=int, default=4)
     p.add_argument("--preset", choices=list(PRESETS), default="default",
@@ -213,7 +212,7 @@ def add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
                    help="the Pareto archive (default) or the current population")
     p.add_argument("--episodes", type=int, default=5, help="evaluation episodes per policy (default: 5)")
     p.add_argument("--seed", type=int, default=0, help="episode e starts from reset(seed=SEED+e)")
-    p.add_argument("--ref-point", type=_float_list, default=None, help="hypervolume reference point (default: -100 each)")
+    p.add_argument("--ref-point", type=number_list, default=None, help="hypervolume reference point (default: -100 each)")
     p.add_argument("--out", default=None, help="output folder (default: CHECKPOINT_DIR/evaluate)")
     p.add_argument("--allow-unsealed", action="store_true", help="accept a checkpoint without a seal")
     p.set_defaults(func=cmd_evaluate)
@@ -264,10 +263,10 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("checkpoint", help="checkpoint file or folder with latest.pt")
     p.add_argument("--env", default=None, help="MO-Gymnasium env id (must be the checkpoint's; default: the checkpoint's)")
     p.add_argument("--strategy", default="preference", help="preference, regret, uncertainty or critic")
-    p.add_argument("--weights", type=_float_list, default=None, help="preference weights, e.g. 0.8,0.2 (sum 1)")
+    p.add_argument("--weights", type=number_list, default=None, help="preference weights, e.g. 0.8,0.2 (sum 1)")
     p.add_argument("--schedule", default=None,
                    help="weights over time, STEP:W1,W2;STEP:W1,W2 (e.g. '0:1,0;300:0,1'); replaces --weights")
-    p.add_argument("--target", type=_float_list, default=None,
+    p.add_argument("--target", type=number_list, default=None,
                    help="target point of regret/uncertainty (default: the ideal point of the members)")
     p.add_argument("--alpha", type=float, default=0.5, help="uncertainty weight of the 'uncertainty' strategy, [0, 1]")
     p.add_argument("--min-dwell", type=int, default=1, help="minimum steps a member acts before a switch (default: 1)")

@@ -1,21 +1,30 @@
-"""Chaos test of `emos train --checkpoint-dir ... --resume`: kill -9 at random moments, resume, compare (issue 10).
+"""Chaos test of `emos train --checkpoint-dir ... --resume`: kill -9, resume, compare bit for bit (issue 10).
 
-A small run is first trained without interruption (the reference). Then, ``--kills`` times, the
-same run is started fresh in its own folder, killed with SIGKILL after a random delay (uniform
-over the reference's wall-clock time, start-up included), its checkpoint folder inspected, and
-the run continued with ``--resume`` to the end. A resumed run is *identical* when its front.csv
-and its final checkpoint (networks, optimizers, archive, evaluations, env statistics, numpy and
-torch random states, progress and history without timings) equal the reference's; Python's
-``random`` state is not compared: no run seeds or uses it, so every process starts it from the OS. A checkpoint is *lost*
-when, after a kill, ``latest.pt`` is unreadable or fails its seal, or is older than the last
-checkpoint the killed process reported as written; a temporary file of an interrupted write
-still there after the resume counts as a leftover.
+A small run is first trained without interruption (the reference), once per mode: shared
+normalizers, per-member normalizers, and two worker processes (``--workers 2``, per-member
+normalizers). Then, ``--kills`` times (the modes in turn), the same run is started fresh in its own
+folder and killed with SIGKILL, its checkpoint folder inspected, and the run continued with
+``--resume`` to the end. Two of every three kills are at a kill point (``scripts/kill_points.py``):
+inside or right after an update, an evolutionary step with a child, a children's fine-tune or an
+evaluation, of a random generation, the eight points in turn; the third is after a random delay
+(uniform over the reference's wall-clock time, start-up included). Every run, the references
+included, is ``emos train`` started through ``kill_points.py`` with short MOPPO updates
+(:data:`LEARNER`), so that the kills fit in minutes.
 
-Usage (about 15 minutes on 2 busy cores for 20 kills)::
+A resumed run is *identical* when its front.csv and its final checkpoint (every network parameter
+and optimizer moment, the archive, evaluations, env statistics, numpy and torch random states,
+progress and history without timings) equal the reference's bit for bit; Python's ``random`` state
+is not compared: no run seeds or uses it, so every process starts it from the OS. A checkpoint is
+*lost* when, after a kill, ``latest.pt`` is unreadable or fails its seal, or is older than the last
+checkpoint the killed process reported as written; a temporary file of an interrupted write still
+there after the resume counts as a leftover.
 
-    python scripts/chaos_resume.py --kills 20 --seed 0
+Usage (10-30 minutes on 2 cores, depending on their load, for 30 kills)::
 
-Prints ``N kills, M resumed runs identical, L checkpoints lost`` and exits 0 when M == N and L == 0.
+    nice -n 10 python scripts/chaos_resume.py --kills 30 --seed 0
+
+Prints ``N kills (P at kill points, D after random delays), M resumed runs identical, L checkpoints
+lost`` and exits 0 when M == N and L == 0.
 """
 
 from __future__ import annotations
@@ -35,26 +44,34 @@ from pathlib import Path
 
 logger = logging.getLogger("chaos_resume")
 
-# A run of ~20-40 s on a busy core: 3 members, 2 envs x 64 steps, 3 warm-up iterations, then 1-iteration generations.
-RUN = ["--env", "mo-hopper-2d-v4", "--pop-size", "3", "--num-envs", "2", "--steps-per-iteration", "64",
-       "--warmup-iterations", "3", "--evolutionary-iterations", "1", "--wandb-mode", "disabled", "--no-progress"]
-WARMUP_STEPS = 3 * 3 * 2 * 64
+# A run of ~10 s on a busy core: 3 members, 2 envs x 32 steps, 1 warm-up iteration, then generations of one
+# update iteration, one child and its one fine-tune iteration.
+RUN = ["--env", "mo-hopper-2d-v4", "--pop-size", "3", "--num-envs", "2", "--steps-per-iteration", "32",
+       "--warmup-iterations", "1", "--evolutionary-iterations", "1", "--wandb-mode", "disabled", "--no-progress"]
+WARMUP_STEPS = 1 * 3 * 2 * 32
+GENERATION_STEPS = 2 * 2 * 32  # one update iteration + one fine-tune iteration
+MODES = {"shared": ["--no-member-normalizers"], "member": ["--member-normalizers"],
+         "workers": ["--member-normalizers", "--workers", "2", "--backend", "process"]}
+KILL_POINTS = Path(__file__).resolve().parent / "kill_points.py"
+LEARNER = "update_epochs=2,num_minibatches=4"  # short MOPPO updates (EMOS defaults the command line does not set)
 CHECKPOINT_LOG = re.compile(r"checkpoint \S+ \(step (\d+), generation (\d+)\)")
 # Entries of the final checkpoint that must be equal (versions and timings differ between runs by nature).
 COMPARED = ("init_args", "emos_config", "spaces", "members", "evaluations", "episode_returns", "fitness_values",
             "novelty_values", "omega", "archive", "env_statistics", "progress", "random")
 
 
-def emos(args: list[str], log: Path) -> subprocess.Popen:
-    """Start ``emos -v ARGS`` (debug logging reports every checkpoint written) with one thread, stderr to ``log``."""
+def emos(args: list[str], log: Path, point: str | None = None) -> subprocess.Popen:
+    """Start ``emos -v ARGS`` (debug logging reports every checkpoint written) with one thread, stderr to ``log``,
+    through ``kill_points.py`` with :data:`LEARNER`; with ``point`` (``PHASE:WHEN:GENERATION``) the process
+    SIGKILLs itself there."""
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "WANDB_MODE": "disabled"}
+    head = [str(KILL_POINTS), point or "none", "--learner", LEARNER]
     with open(log, "ab") as err:
-        return subprocess.Popen([sys.executable, "-m", "emos_plugin.cli", "-v", *args], env=env,
-                                stdout=subprocess.DEVNULL, stderr=err)
+        return subprocess.Popen([sys.executable, *head, "-v", *args], env=env, stdout=subprocess.DEVNULL, stderr=err)
 
 
-def train_args(folder: Path, steps: int, seed: int) -> list[str]:
-    return ["train", *RUN, "--steps", str(steps), "--seed", str(seed), "--out", str(folder / "out"),
+def train_args(folder: Path, steps: int, seed: int, mode: str = "shared") -> list[str]:
+    return ["train", *RUN, *MODES[mode], "--steps", str(steps), "--seed", str(seed), "--out", str(folder / "out"),
             "--checkpoint-dir", str(folder / "ckpt")]
 
 
@@ -104,68 +121,97 @@ def inspect_after_kill(folder: Path, log: Path) -> tuple[bool, str]:
     return lost, f"checkpoint at step {step} (last reported {reported}), temporaries {temporaries}"
 
 
+def kill_plan(kills: int, generations: int, rng: random.Random) -> list[tuple[str, str | None]]:
+    """(mode, kill point or None for a random delay) of each kill: the modes in turn, two of three at kill points
+    (the eight points in turn, each mode its own cycle, a random generation), the third after a random delay."""
+    from kill_points import WHEN, PHASES
+
+    cycles = {m: 0 for m in MODES}
+    plan = []
+    for k in range(kills):
+        mode = list(MODES)[k % len(MODES)]
+        if (k // len(MODES)) % 3 == 2:
+            plan.append((mode, None))
+            continue
+        phase, when = [(p, w) for p in PHASES for w in WHEN][cycles[mode] % (len(PHASES) * len(WHEN))]
+        cycles[mode] += 1
+        plan.append((mode, f"{phase}:{when}:{rng.randint(1, generations)}"))
+    return plan
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--kills", type=int, default=20, help="number of kill -9 + resume trials (default: 20)")
-    parser.add_argument("--generations", type=int, default=12, help="generations after the warm-up (default: 12)")
+    parser.add_argument("--kills", type=int, default=30, help="number of kill -9 + resume trials (default: 30)")
+    parser.add_argument("--generations", type=int, default=3, help="generations after the warm-up (default: 3)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the kill moments (the runs use seed 0)")
     parser.add_argument("--workdir", default=None, help="folder of the runs (default: a temporary folder, removed)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     if args.kills < 1 or args.generations < 1:
         parser.error("--kills and --generations must be >= 1")
+    sys.path.insert(0, str(KILL_POINTS.parent))
     root = Path(args.workdir) if args.workdir else Path(tempfile.mkdtemp(prefix="chaos_resume."))
     root.mkdir(parents=True, exist_ok=True)
-    steps = WARMUP_STEPS + args.generations * 2 * 64
+    steps = WARMUP_STEPS + args.generations * GENERATION_STEPS
     rng = random.Random(args.seed)
 
-    ref_dir = root / "reference"
-    shutil.rmtree(ref_dir, ignore_errors=True)
-    ref_dir.mkdir()
-    t0 = time.monotonic()
-    ref = emos(train_args(ref_dir, steps, 0), ref_dir / "stderr.log")
-    if ref.wait() != 0:
-        raise SystemExit(f"the reference run failed; see {ref_dir / 'stderr.log'}")
-    duration = time.monotonic() - t0
-    reference = comparable(ref_dir / "ckpt" / "latest.pt")
-    ref_front = (ref_dir / "out" / "front.csv").read_bytes()
-    logger.info("reference run: %d steps in %.1f s", steps, duration)
+    references, durations = {}, {}
+    for mode in MODES:
+        ref_dir = root / f"reference-{mode}"
+        shutil.rmtree(ref_dir, ignore_errors=True)
+        ref_dir.mkdir()
+        t0 = time.monotonic()
+        ref = emos(train_args(ref_dir, steps, 0, mode), ref_dir / "stderr.log")
+        if ref.wait() != 0:
+            raise SystemExit(f"the reference run failed; see {ref_dir / 'stderr.log'}")
+        durations[mode] = time.monotonic() - t0
+        references[mode] = (comparable(ref_dir / "ckpt" / "latest.pt"), (ref_dir / "out" / "front.csv").read_bytes())
+        logger.info("reference run (%s): %d steps in %.1f s", mode, steps, durations[mode])
 
-    kills = identical = lost = leftovers = 0
+    kills = identical = lost = leftovers = at_points = 0
     trial = 0
+    plan = kill_plan(args.kills, args.generations, rng)
     while kills < args.kills:
+        mode, point = plan[kills]
         trial += 1
         folder = root / f"trial{trial:02d}"
         shutil.rmtree(folder, ignore_errors=True)
         folder.mkdir()
         log = folder / "stderr.log"
-        delay = rng.uniform(0.0, 0.95 * duration)
-        proc = emos(train_args(folder, steps, 0), log)
+        delay = rng.uniform(0.0, 0.95 * durations[mode])
+        proc = emos(train_args(folder, steps, 0, mode), log, point)
         try:
-            proc.wait(timeout=delay)
+            proc.wait(timeout=300.0 if point else delay)
         except subprocess.TimeoutExpired:
             os.kill(proc.pid, signal.SIGKILL)
             proc.wait()
         if proc.returncode != -signal.SIGKILL:
+            if point:
+                raise SystemExit(f"the run of kill point {point} ({mode}) ended with exit {proc.returncode} "
+                                 f"without reaching it; see {log}")
             logger.info("trial %d: the run ended (exit %s) before the kill at %.1f s; drawn again",
                         trial, proc.returncode, delay)
             continue
         kills += 1
+        at_points += point is not None
         was_lost, what = inspect_after_kill(folder, log)
         lost += was_lost
-        resumed = emos([*train_args(folder, steps, 0), "--resume"], log)
+        resumed = emos([*train_args(folder, steps, 0, mode), "--resume"], log)
         rc = resumed.wait()
+        reference, ref_front = references[mode]
         same = rc == 0 and (folder / "out" / "front.csv").read_bytes() == ref_front and \
             comparable(folder / "ckpt" / "latest.pt") == reference
         left = list((folder / "ckpt").glob(".latest.pt.*.tmp"))
         leftovers += len(left)
         identical += same
-        logger.info("kill %d at %.1f s: %s%s; resumed run %s%s", kills, delay, what, " -> LOST" if was_lost else "",
+        logger.info("kill %d (%s) %s: %s%s; resumed run %s%s", kills, mode,
+                    f"at {point}" if point else f"after {delay:.1f} s", what, " -> LOST" if was_lost else "",
                     "identical" if same else f"DIFFERENT (exit {rc}, see {log})",
                     f", {len(left)} temporary file(s) left" if left else "")
         if same and not was_lost and not left:
             shutil.rmtree(folder, ignore_errors=True)
-    print(f"{kills} kills, {identical} resumed runs identical, {lost} checkpoints lost"
+    print(f"{kills} kills ({at_points} at kill points, {kills - at_points} after random delays; modes "
+          f"{', '.join(MODES)}), {identical} resumed runs identical, {lost} checkpoints lost"
           + (f", {leftovers} temporary files left" if leftovers else ""))
     if not args.workdir:
         shutil.rmtree(root, ignore_errors=True)

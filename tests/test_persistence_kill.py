@@ -6,9 +6,11 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from emos_plugin import EMOS
 from emos_plugin import persistence as P
@@ -140,3 +142,132 @@ def test_sigkill_of_a_two_worker_run_leaves_no_worker_and_resumes_to_the_uninter
     assert resumed.global_step == whole.global_step
     assert np.array_equal(resumed.evaluations, whole.evaluations)
     assert np.array_equal(np.array(resumed.archive.evaluations), np.array(whole.archive.evaluations))
+
+
+# --------------------------------------------------------------------------- kill points: every kind of step
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+from kill_points import KillPoint, arm, every_point  # noqa: E402
+
+TINY_RUN = dict(seed=5, pop_size=3, num_envs=2, steps_per_iteration=32, warmup_iterations=1, evolutionary_iterations=1,
+                num_minibatches=2, update_epochs=1, log=False, progress_bar=False, num_eval_episodes=1,
+                child_finetune_iterations=1)
+MODES = {"shared": {"member_normalizers": False}, "member": {"member_normalizers": True},
+         "workers": {"member_normalizers": True, "workers": 2, "backend": "process"}}
+KILL_GENERATION, RUN_GENERATIONS = 2, 3  # resumed from generation 1's checkpoint, after its child
+
+
+def comparable_state(agent: EMOS) -> dict:
+    """``state_dict`` of a run without what differs between processes by nature (versions, timings, Python's random)."""
+    state = P.state_dict(agent)
+    for key in ("versions", "timings"):
+        state.pop(key)
+    state["random"] = {k: v for k, v in state["random"].items() if k != "python"}
+    state["history"] = [{k: v for k, v in rec.items() if not k.startswith("seconds_")} for rec in state["history"]]
+    return state
+
+
+def differences(a, b, path="") -> list[str]:
+    """Paths where two states differ; tensors compared bit for bit (dtype, shape, bytes)."""
+    if isinstance(a, torch.Tensor) or isinstance(b, torch.Tensor):
+        same = isinstance(a, torch.Tensor) and isinstance(b, torch.Tensor) and a.dtype == b.dtype and \
+            a.shape == b.shape and a.detach().contiguous().numpy().tobytes() == b.detach().contiguous().numpy().tobytes()
+        return [] if same else [path]
+    if isinstance(a, dict) and isinstance(b, dict):
+        if a.keys() != b.keys():
+            return [f"{path} (keys)"]
+        return [d for k in a for d in differences(a[k], b[k], f"{path}.{k}")]
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        if len(a) != len(b):
+            return [f"{path} (length)"]
+        return [d for i, (x, y) in enumerate(zip(a, b)) for d in differences(x, y, f"{path}[{i}]")]
+    return [] if (a == b or (a != a and b != b)) else [path]
+
+
+def _budget(agent: EMOS, generations: int) -> int:
+    batch = agent.num_envs * agent.steps_per_iteration
+    return agent.warmup_steps_needed() + generations * batch * 2  # one update + one child's fine-tune each
+
+
+@pytest.fixture(scope="module")
+def references():
+    """The uninterrupted run of each mode, built on first use."""
+    cache = {}
+
+    def get(mode):
+        if mode not in cache:
+            agent = EMOS("mo-hopper-2d-v4", **TINY_RUN, **MODES[mode])
+            total = _budget(agent, RUN_GENERATIONS)
+            agent.train(total, ref_point=np.array([-100.0, -100.0]))
+            assert agent.generation == RUN_GENERATIONS and len(agent.children) == RUN_GENERATIONS
+            cache[mode] = (total, comparable_state(agent))
+        return cache[mode]
+    return get
+
+
+class Killed(Exception):
+    pass
+
+
+def _raise() -> None:
+    raise Killed
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("point", [str(p) for p in every_point(KILL_GENERATION)])
+@pytest.mark.parametrize("mode", list(MODES))
+def test_killed_inside_or_after_any_step_resumes_bit_identical(tmp_path, references, mode, point):
+    """Killed inside / right after an update, an evolution with a child, a fine-tune or an evaluation: the resumed run
+    ends with every parameter, optimizer moment, statistic, evaluation and random state equal bit for bit."""
+    total, reference = references(mode)
+    disarm = arm(KillPoint.parse(point), _raise)
+    try:
+        first = EMOS("mo-hopper-2d-v4", **TINY_RUN, **MODES[mode])
+        with pytest.raises(Killed):
+            first.train(total, ref_point=np.array([-100.0, -100.0]), checkpoint_dir=tmp_path)
+    finally:
+        disarm()
+    assert first.generation == KILL_GENERATION
+    assert P.read_checkpoint(tmp_path)["progress"]["generation"] == KILL_GENERATION - 1
+    resumed = EMOS("mo-hopper-2d-v4", **TINY_RUN, **MODES[mode])
+    resumed.train(total, ref_point=np.array([-100.0, -100.0]), checkpoint_dir=tmp_path, resume=True)
+    assert differences(reference, comparable_state(resumed)) == []
+
+
+def test_kill_points_parse_and_refuse_bad_text():
+    assert str(KillPoint.parse("evolve:inside:2")) == "evolve:inside:2"
+    assert len({str(p) for p in every_point(1)}) == 8
+    for bad in ("evolve:inside", "grow:inside:1", "update:before:1", "update:after:0"):
+        with pytest.raises(ValueError, match="PHASE:WHEN:GENERATION"):
+            KillPoint.parse(bad)
+
+
+KILL_CLI = ["--env", "mo-hopper-2d-v4", "--pop-size", "3", "--num-envs", "2", "--steps-per-iteration", "32",
+            "--warmup-iterations", "1", "--evolutionary-iterations", "1", "--wandb-mode", "disabled", "--no-progress",
+            "--seed", "2", "--workers", "2", "--member-normalizers"]
+
+
+@pytest.mark.slow
+def test_sigkill_inside_evolution_of_a_two_worker_cli_run_resumes_bit_identical(tmp_path):
+    """A real SIGKILL (from inside the evolutionary step of generation 2) of ``emos train --workers 2``, then ``--resume``."""
+    from emos_plugin.cli import main as emos_main
+
+    steps = 1 * 3 * 2 * 32 + 3 * 2 * 64
+    ref_args = ["train", *KILL_CLI, "--steps", str(steps), "--out", str(tmp_path / "ref"),
+                "--checkpoint-dir", str(tmp_path / "ref-ckpt")]
+    assert emos_main(ref_args) == 0
+    args = ["train", *KILL_CLI, "--steps", str(steps), "--out", str(tmp_path / "out"),
+            "--checkpoint-dir", str(tmp_path / "ckpt")]
+    marker = tmp_path / "fired"
+    script = Path(__file__).resolve().parents[1] / "scripts" / "kill_points.py"
+    env = {**os.environ, "WANDB_MODE": "disabled", "OMP_NUM_THREADS": "1"}
+    child = subprocess.run([sys.executable, str(script), "evolve:inside:2", "--marker", str(marker), *args], env=env,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, timeout=300)
+    assert child.returncode == -signal.SIGKILL and marker.exists(), child.stderr.decode()[-2000:]
+    assert P.read_checkpoint(tmp_path / "ckpt")["progress"]["generation"] == 1
+    assert emos_main([*args, "--resume"]) == 0
+    a, b = (P.read_checkpoint(tmp_path / d / P.LATEST) for d in ("ref-ckpt", "ckpt"))
+    strip = lambda c: {k: v for k, v in c.items() if k not in ("versions", "timings", "random", "history")}  # noqa: E731
+    assert differences(strip(a), strip(b)) == []
+    assert differences(a["random"]["numpy"], b["random"]["numpy"]) == [] and torch.equal(a["random"]["torch"],
+                                                                                           b["random"]["torch"])
+    assert (tmp_path / "out" / "front.csv").read_bytes() == (tmp_path / "ref" / "front.csv").read_bytes()
