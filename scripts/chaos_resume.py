@@ -123,18 +123,19 @@ def inspect_after_kill(folder: Path, log: Path) -> tuple[bool, str]:
 
 def kill_plan(kills: int, generations: int, rng: random.Random) -> list[tuple[str, str | None]]:
     """(mode, kill point or None for a random delay) of each kill: the modes in turn, two of three at kill points
-    (the eight points in turn, each mode its own cycle, a random generation), the third after a random delay."""
+    (the eight points in turn, a random generation; 3 modes and 8 points cycle through every pair), the third
+    after a random delay."""
     from kill_points import WHEN, PHASES
 
-    cycles = {m: 0 for m in MODES}
-    plan = []
+    points = [(p, w) for p in PHASES for w in WHEN]
+    plan, drawn = [], 0
     for k in range(kills):
         mode = list(MODES)[k % len(MODES)]
         if (k // len(MODES)) % 3 == 2:
             plan.append((mode, None))
             continue
-        phase, when = [(p, w) for p in PHASES for w in WHEN][cycles[mode] % (len(PHASES) * len(WHEN))]
-        cycles[mode] += 1
+        phase, when = points[drawn % len(points)]
+        drawn += 1
         plan.append((mode, f"{phase}:{when}:{rng.randint(1, generations)}"))
     return plan
 
@@ -179,6 +180,7 @@ def main(argv: list[str] | None = None) -> int:
         folder.mkdir()
         log = folder / "stderr.log"
         delay = rng.uniform(0.0, 0.95 * durations[mode])
+        started = time.monotonic()
         proc = emos(train_args(folder, steps, 0, mode), log, point)
         try:
             proc.wait(timeout=300.0 if point else delay)
@@ -191,6 +193,7 @@ def main(argv: list[str] | None = None) -> int:
                                  f"without reaching it; see {log}")
             logger.info("trial %d: the run ended (exit %s) before the kill at %.1f s; drawn again",
                         trial, proc.returncode, delay)
+            durations[mode] = min(durations[mode], time.monotonic() - started)  # the machine got faster
             continue
         kills += 1
         at_points += point is not None
