@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import argparse
 import re
-from typing import Optional, Sequence
+from typing import Sequence
 
 NUMBER_LIST_OPTIONS = ("--ref-point", "--weights", "--target")
 _NEGATIVE_VALUE = re.compile(r"^-(\d|\.\d|inf|nan)", re.IGNORECASE)
