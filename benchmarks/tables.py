@@ -10,6 +10,21 @@ from benchmarks.family import PRIMARY_METRIC, Family, build_family, paired_on_se
 TABLE_METRICS = ("hypervolume", "eum", "sparsity", "cardinality", "igd")
 PAIRED_METRICS = ("hypervolume", "eum", "cardinality", "sparsity", "igd")
 DIGITS = {"hypervolume": 0, "eum": 1, "sparsity": 1, "cardinality": 1, "igd": 2}
+EQUAL_BUDGET_TOLERANCE = 0.05  # mean training steps within 5% of each other count as one budget
+UNEQUAL = "⚠"
+
+
+def unequal_steps(a: float, b: float, budget: str, tolerance: float = EQUAL_BUDGET_TOLERANCE) -> bool:
+    """True when, under a step budget (``steps...``), two mean training-step counts differ by more than
+    ``tolerance`` of the larger (a wall-clock budget's runs train different step counts by design)."""
+    if not budget.startswith("steps") or not (np.isfinite(a) and np.isfinite(b)) or max(a, b) <= 0:
+        return False
+    return abs(a - b) > tolerance * max(a, b)
+
+
+def mean_train_steps(runs, run_ids) -> float:
+    """Mean training steps of the runs ``run_ids`` (NaN without any)."""
+    return mean_ci(runs[runs["run_id"].isin(list(run_ids))]["train_steps"])[0]
 
 
 def curve_label(label: str, protocol: str) -> str:
@@ -75,6 +90,9 @@ def summary_table(rules, runs, budget: str) -> str:
              "| env | algorithm | archive rule | seeds | train steps | own eval steps | train min | steps/s | "
              + " | ".join(TABLE_METRICS) + " |", "|---|---|---|---|---|---|---|---|" + "---|" * len(TABLE_METRICS)]
     notes: dict[str, set] = {}
+    most = {env: max((mean_train_steps(runs, rows["run_id"]) for _, rows in ge.groupby(["label", "protocol"])),
+                     default=float("nan")) for env, ge in g.groupby("env")}
+    flagged = []
     order = {r: i for i, r in enumerate(RULES)}
     for (env, lab, proto, rule), rows in sorted(g.groupby(["env", "label", "protocol", "rule"]),
                                                 key=lambda kv: (*kv[0][:3], order[kv[0][3]])):
@@ -89,8 +107,12 @@ def summary_table(rules, runs, budget: str) -> str:
             cells = ["unknown"] * len(TABLE_METRICS)
         for note in rows[~rows["known"]]["note"]:
             notes.setdefault(note, set()).add(curve_label(lab, proto))
+        steps = mean_train_steps(runs, rows["run_id"])
+        flag = f" {UNEQUAL}" if unequal_steps(steps, most[env], budget) else ""
+        if flag and rule == RULES[0]:
+            flagged.append(f"{curve_label(lab, proto)} on {env} ({_int(steps)} of {_int(most[env])})")
         lines.append(f"| {env} | {curve_label(lab, proto)} | {RULE_NAMES[rule]} | {len(rows)} | "
-                     f"{_known_mean(r['train_steps'])} | {_known_mean(r['eval_steps'])} | "
+                     f"{_known_mean(r['train_steps'])}{flag} | {_known_mean(r['eval_steps'])} | "
                      f"{mean_ci(r['train_seconds'] / 60.0)[0]:.1f} | {_fmt(sps, sps_h, 1)} | " + " | ".join(cells) + " |")
     lines += ["", "(a) final policies: the final population (EMOS, the control, PGMORL, MORL/D) or the final conditioned "
               "policy at the protocol's weights (CAPQL, GPI-LS); (b) every kept policy: the final archive and "
@@ -99,6 +121,10 @@ def summary_table(rules, runs, budget: str) -> str:
               "envs; own eval steps: env steps of the algorithm's own evaluations during training (not in the "
               "budget; the benchmark's evaluations are not counted for anyone); unknown: not in the record."]
     lines += [f"unknown under a rule for {', '.join(sorted(labs))}: {note}." for note, labs in sorted(notes.items())]
+    if flagged:
+        lines += ["", f"{UNEQUAL} unequal budgets under one label: trained more than "
+                  f"{EQUAL_BUDGET_TOLERANCE:.0%} fewer steps than the env's most-trained algorithm, so its row is "
+                  f"not an equal-budget comparison: " + "; ".join(flagged) + "."]
     return "\n".join(lines) + "\n"
 
 
@@ -114,11 +140,13 @@ def _p(x: float) -> str:
     return "n/a" if not np.isfinite(x) else ("<0.0001" if x < 1e-4 else f"{x:.4f}")
 
 
-def paired_table(rules, budget: str, focus_algos: tuple = ("emos",), family: Family | None = None) -> str:
+def paired_table(rules, budget: str, focus_algos: tuple = ("emos",), family: Family | None = None,
+                 runs=None) -> str:
     """Per-seed paired comparisons (same env, same seed) of every focus algorithm (label of an ``algo`` in
     ``focus_algos``) against every other algorithm on the benchmark's protocol (raw-obs rows excluded), under
     both archive rules; rows of ``family`` (the primary comparisons) carry their Holm-corrected verdict, every
-    other row is exploratory."""
+    other row is exploratory. With ``runs`` (the run table) a pair whose mean training steps differ by more
+    than :data:`EQUAL_BUDGET_TOLERANCE` has its verdict flagged as an unequal-budget comparison."""
     g = _rules_at(rules, budget)
     g = g[g["protocol"] != NO_POPULATION]
     family = family if family is not None else build_family(rules)
@@ -138,6 +166,11 @@ def paired_table(rules, budget: str, focus_algos: tuple = ("emos",), family: Fam
         for rule in RULES:
             for a in focus:
                 for b in [lab for lab in labels if lab != a]:
+                    flag = ""
+                    if runs is not None:
+                        sa, sb = (mean_train_steps(runs, ge[ge["label"] == lab]["run_id"]) for lab in (a, b))
+                        if unequal_steps(sa, sb, budget):
+                            flag = f" {UNEQUAL} unequal budgets: {a} {_int(sa)}, {b} {_int(sb)} train steps"
                     for m in PAIRED_METRICS:
                         va, vb = (seed_values(ge, rule, budget, env, lab, m) for lab in (a, b))
                         seeds, p = paired_on_seeds(va, vb, m)
@@ -151,14 +184,14 @@ def paired_table(rules, budget: str, focus_algos: tuple = ("emos",), family: Fam
                             continue
                         lines.append(_paired_line(env, rule, m, a, b, seeds, va, vb, p,
                                                   family.get(rule, budget, env, a, b) if m == PRIMARY_METRIC
-                                                  else None, family))
+                                                  else None, family, flag))
     return "\n".join(lines) + "\n"
 
 
-def _paired_line(env, rule, m, a, b, seeds, va, vb, p, entry, family) -> str:
+def _paired_line(env, rule, m, a, b, seeds, va, vb, p, entry, family, flag: str = "") -> str:
     est, ci = _fmt_paired(p, DIGITS[m])
     d = DIGITS[m]
-    verdict = p.verdict.replace("A", a, 1).replace("B", b, 1) + (" (weak)" if p.weak else "")
+    verdict = p.verdict.replace("A", a, 1).replace("B", b, 1) + (" (weak)" if p.weak else "") + flag
     if entry is None:
         fam = "exploratory"
     else:

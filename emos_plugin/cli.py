@@ -12,13 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
-from emos_plugin.config import PRESETS
+from emos_plugin.cliargs import join_negative_values, number_list
+from emos_plugin.config import DEFAULT_GAMMA, PRESETS
 
 logger = logging.getLogger("emos_plugin")
-
-
-def _float_list(text: str) -> list[float]:
-    return [float(x) for x in text.replace(",", " ").split()]
 
 
 def add_train_parser(sub: argparse._SubParsersAction) -> None:
@@ -27,7 +24,7 @@ def add_train_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=int, required=True, help="total environment steps")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="runs/emos", help="output folder (default: runs/emos)")
-    p.add_argument("--ref-point", type=_float_list, default=None,
+    p.add_argument("--ref-point", type=number_list, default=None,
                    help="hypervolume reference point, e.g. '-100,-100' (default: -100 per objective)")
     p.add_argument("--pop-size", type=int, default=4)
     p.add_argument("--preset", choices=list(PRESETS), default="default",
@@ -36,7 +33,8 @@ def add_train_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--steps-per-iteration", type=int, default=2048)
     p.add_argument("--warmup-iterations", type=int, default=80)
     p.add_argument("--evolutionary-iterations", type=int, default=20)
-    p.add_argument("--gamma", type=float, default=0.99)
+    p.add_argument("--gamma", type=float, default=DEFAULT_GAMMA,
+                   help=f"discount factor, in (0, 1] (default: {DEFAULT_GAMMA}, as EMOS())")
     p.add_argument("--wandb-mode", choices=["offline", "online", "disabled"], default=None,
                    help="default: $WANDB_MODE or offline")
     p.add_argument("--project", default="emos-plugin", help="wandb project")
@@ -54,19 +52,28 @@ def add_train_parser(sub: argparse._SubParsersAction) -> None:
                         "set (default: the preset's; the README's defaults table)")
     again = p.add_mutually_exclusive_group()
     again.add_argument("--resume", action="store_true",
-                       help="continue from --checkpoint-dir/latest.pt if it exists (same arguments as the first run)")
+                       help="continue from --checkpoint-dir/latest.pt if it exists (same arguments as the first run: "
+                            "another --seed, --preset, configuration or normalizer mode is refused)")
     again.add_argument("--overwrite", action="store_true",
                        help="start a new run even if --checkpoint-dir already holds a checkpoint (it is replaced); "
                             "without --resume or --overwrite such a folder is refused")
+    p.add_argument("--allow-config-change", action="store_true",
+                   help="with --resume: continue even if --seed, --preset, the configuration or the normalizer mode "
+                        "differ from the checkpoint's (each change is logged)")
+    p.add_argument("--allow-unsealed", action="store_true",
+                   help="with --resume: accept a checkpoint without a seal (its contents cannot be verified)")
     p.set_defaults(func=cmd_train)
 
 
-def check_checkpoint_dir(folder: Path, env: str, resume: bool, overwrite: bool) -> None:
+def check_checkpoint_dir(folder: Path, env: str, resume: bool, overwrite: bool,
+                         args: argparse.Namespace | None = None, config: dict | None = None) -> None:
     """Refuse a checkpoint folder that already holds a checkpoint unless ``resume`` or ``overwrite``.
 
-    With ``resume`` the checkpoint is read (its seal verified) and must be of ``env``. Raises
-    ``ValueError`` (one line naming --checkpoint-dir and what is there).
+    With ``resume`` the checkpoint is read (its seal verified; an unsealed one only with
+    ``args.allow_unsealed``), must be of ``env`` and, given ``args`` and ``config``, of the same run
+    (:func:`emos_plugin.cliargs.check_resume`). Raises ``ValueError`` (one line naming the option).
     """
+    from emos_plugin.cliargs import check_resume
     from emos_plugin.persistence import LATEST, describe_checkpoint, read_checkpoint
 
     latest = folder / LATEST
@@ -76,9 +83,12 @@ def check_checkpoint_dir(folder: Path, env: str, resume: bool, overwrite: bool) 
         raise ValueError(f"--checkpoint-dir {folder} already holds a checkpoint ({describe_checkpoint(latest)}); "
                          f"pass --resume to continue it or --overwrite to replace it with a new run")
     if resume:
-        trained_on = _trained_on(read_checkpoint(latest))
+        ckpt = read_checkpoint(latest, allow_unsealed=bool(getattr(args, "allow_unsealed", False)))
+        trained_on = _trained_on(ckpt)
         if trained_on != env:
             raise ValueError(f"--resume: {latest} was trained on {trained_on}, not --env {env}")
+        if args is not None and config is not None:
+            check_resume(ckpt, args, config, args.allow_config_change)
 
 
 def _config_overrides(args: argparse.Namespace) -> dict:
@@ -88,14 +98,16 @@ def _config_overrides(args: argparse.Namespace) -> dict:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from emos_plugin import EMOS
+    from emos_plugin.cliargs import train_config
     from emos_plugin.plotting import objective_names, plot_fronts, write_front_csv
-    from emos_plugin.config import preset_config, warmup_steps
-    from emos_plugin.preflight import check_env_id, check_output_dir
+    from emos_plugin.config import warmup_steps
+    from emos_plugin.preflight import check_output_dir, make_env
+    from emos_plugin.reference import check_ref_point, env_return_bound
     from emos_plugin.workers import check_parallel
 
+    config = train_config(args.preset, args.pop_size, _config_overrides(args))
     try:
-        check_parallel(args.workers, args.backend, args.address,
-                       preset_config(args.preset, args.pop_size, **_config_overrides(args)).member_normalizers)
+        check_parallel(args.workers, args.backend, args.address, config.member_normalizers)
     except ValueError as err:
         raise ValueError(f"--workers/--backend/--address: {err} (--member-normalizers)") from None
     need = warmup_steps(args.warmup_iterations, args.pop_size, args.num_envs, args.steps_per_iteration)
@@ -106,25 +118,29 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise ValueError("--resume needs --checkpoint-dir (the folder of latest.pt)")
     if args.overwrite and args.checkpoint_dir is None:
         raise ValueError("--overwrite needs --checkpoint-dir (the folder of latest.pt)")
-    check_env_id(args.env, "--env")  # before any folder is created
+    if (args.allow_config_change or args.allow_unsealed) and not args.resume:
+        raise ValueError("--allow-config-change and --allow-unsealed apply only with --resume")
+    probe = make_env(args.env, "--env")  # a bad id fails before any folder is created
+    bound = env_return_bound(probe)
+    probe.close()
+    ref = check_ref_point(args.ref_point if args.ref_point is not None else [-100.0] * len(bound), bound, "--ref-point")
     # every output location is created and test-written before anything trains
     out = check_output_dir(args.out, "--out")
     if (args.wandb_mode or os.environ.get("WANDB_MODE") or "offline") != "disabled":
         check_output_dir(out / "wandb", "--out (its wandb folder)")
     if args.checkpoint_dir is not None:
         check_checkpoint_dir(check_output_dir(args.checkpoint_dir, "--checkpoint-dir"), args.env, args.resume,
-                             args.overwrite)
+                             args.overwrite, args, config.to_dict())
     agent = EMOS(args.env, seed=args.seed, pop_size=args.pop_size, num_envs=args.num_envs,
                  steps_per_iteration=args.steps_per_iteration, warmup_iterations=args.warmup_iterations,
                  evolutionary_iterations=args.evolutionary_iterations, gamma=args.gamma,
                  log=args.wandb_mode != "disabled", wandb_mode=args.wandb_mode, wandb_dir=str(out),
                  project_name=args.project, progress_bar=not args.no_progress, preset=args.preset,
                  workers=args.workers, backend=args.backend, address=args.address, **_config_overrides(args))
-    ref = np.array(args.ref_point if args.ref_point is not None else [-100.0] * agent.reward_dim)
     agent.check_train_args(args.steps, ref)  # fail before training starts
     started = time.perf_counter()
     agent.train(args.steps, ref_point=ref, checkpoint_dir=args.checkpoint_dir, checkpoint_every=args.checkpoint_every,
-                resume=args.resume)
+                resume=args.resume, resume_changes=args.allow_config_change, allow_unsealed=args.allow_unsealed)
     train_seconds = time.perf_counter() - started
     front = np.array(agent.archive.evaluations)
     write_front_csv(front, out / "front.csv")
@@ -171,12 +187,12 @@ def _population(ckpt: dict, members: str):
         raise CheckpointError(f"checkpoint key {err} is missing or incomplete") from None
 
 
-def _checkpoint_env(path: str, env: str | None) -> tuple[dict, Path]:
+def _checkpoint_env(path: str, env: str | None, allow_unsealed: bool = False) -> tuple[dict, Path]:
     """Read a checkpoint for ``evaluate``/``run`` and check that it was trained on ``env``."""
     from emos_plugin.persistence import read_checkpoint, resolve_checkpoint
 
     ckpt_path = resolve_checkpoint(path)
-    ckpt = read_checkpoint(ckpt_path)
+    ckpt = read_checkpoint(ckpt_path, allow_unsealed)
     trained_on = _trained_on(ckpt)
     if env is not None and env != trained_on:
         raise ValueError(f"{ckpt_path} was trained on {trained_on}, not {env}")
@@ -202,8 +218,9 @@ def add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
                    help="the Pareto archive (default) or the current population")
     p.add_argument("--episodes", type=int, default=5, help="evaluation episodes per policy (default: 5)")
     p.add_argument("--seed", type=int, default=0, help="episode e starts from reset(seed=SEED+e)")
-    p.add_argument("--ref-point", type=_float_list, default=None, help="hypervolume reference point (default: -100 each)")
+    p.add_argument("--ref-point", type=number_list, default=None, help="hypervolume reference point (default: -100 each)")
     p.add_argument("--out", default=None, help="output folder (default: CHECKPOINT_DIR/evaluate)")
+    p.add_argument("--allow-unsealed", action="store_true", help="accept a checkpoint without a seal")
     p.set_defaults(func=cmd_evaluate)
 
 
@@ -216,11 +233,16 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1; got {args.episodes}")
-    ckpt, path = _checkpoint_env(args.checkpoint, args.env)
+    from emos_plugin.preflight import make_env
+    from emos_plugin.reference import check_ref_point, env_return_bound
+
+    ckpt, path = _checkpoint_env(args.checkpoint, args.env, args.allow_unsealed)
     pop = _population(ckpt, args.members)
-    ref = np.array(args.ref_point if args.ref_point is not None else [-100.0] * pop.reward_dim)
-    if ref.shape != (pop.reward_dim,):
-        raise ValueError(f"--ref-point must have {pop.reward_dim} values; got {ref.tolist()}")
+    probe = make_env(pop.env_id, "the checkpoint's env")
+    bound = env_return_bound(probe)
+    probe.close()
+    ref = check_ref_point(args.ref_point if args.ref_point is not None else [-100.0] * pop.reward_dim, bound,
+                          "--ref-point")
     out = check_output_dir(Path(args.out) if args.out else path.parent / "evaluate", "--out")
     returns = np.stack([evaluate_networks([m.network], pop.env_id, m.obs_stats, args.episodes, pop.gamma, args.seed)[0]
                         for m in pop.members])  # (P, E, m)
@@ -247,10 +269,10 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("checkpoint", help="checkpoint file or folder with latest.pt")
     p.add_argument("--env", default=None, help="MO-Gymnasium env id (must be the checkpoint's; default: the checkpoint's)")
     p.add_argument("--strategy", default="preference", help="preference, regret, uncertainty or critic")
-    p.add_argument("--weights", type=_float_list, default=None, help="preference weights, e.g. 0.8,0.2 (sum 1)")
+    p.add_argument("--weights", type=number_list, default=None, help="preference weights, e.g. 0.8,0.2 (sum 1)")
     p.add_argument("--schedule", default=None,
                    help="weights over time, STEP:W1,W2;STEP:W1,W2 (e.g. '0:1,0;300:0,1'); replaces --weights")
-    p.add_argument("--target", type=_float_list, default=None,
+    p.add_argument("--target", type=number_list, default=None,
                    help="target point of regret/uncertainty (default: the ideal point of the members)")
     p.add_argument("--alpha", type=float, default=0.5, help="uncertainty weight of the 'uncertainty' strategy, [0, 1]")
     p.add_argument("--min-dwell", type=int, default=1, help="minimum steps a member acts before a switch (default: 1)")
@@ -259,6 +281,7 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-steps", type=int, default=None, help="end the episode after this many steps (default: env's limit)")
     p.add_argument("--out", default=None, help="output folder (default: CHECKPOINT_DIR/run)")
     p.add_argument("--video", default=None, help="also write an MP4 of the episode (needs off-screen MuJoCo rendering)")
+    p.add_argument("--allow-unsealed", action="store_true", help="accept a checkpoint without a seal")
     p.set_defaults(func=cmd_run)
 
 
@@ -298,9 +321,12 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     if args.max_steps is not None and args.max_steps < 1:
         raise ValueError(f"--max-steps must be >= 1; got {args.max_steps}")
-    ckpt, path = _checkpoint_env(args.checkpoint, args.env)
+    try:
+        weights = parse_schedule(args.schedule) if args.schedule else args.weights
+    except ValueError as err:
+        raise ValueError(f"--schedule {args.schedule!r}: {err}") from None
+    ckpt, path = _checkpoint_env(args.checkpoint, args.env, args.allow_unsealed)
     pop = _population(ckpt, args.members)
-    weights = parse_schedule(args.schedule) if args.schedule else args.weights
     for step, w in getattr(weights, "breakpoints", []):  # every breakpoint, not only those an episode reaches
         try:
             check_weights(w, pop.reward_dim)
@@ -361,7 +387,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(join_negative_values(sys.argv[1:] if argv is None else argv))
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args) or 0)

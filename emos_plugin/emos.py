@@ -24,10 +24,11 @@ from tqdm.auto import tqdm
 from emos_plugin import evolution as ev
 from emos_plugin import persistence
 from emos_plugin import selection as sel
-from emos_plugin.config import EMOSConfig, budget_schedule, preset_config, warmup_steps
+from emos_plugin.config import DEFAULT_GAMMA, EMOSConfig, budget_schedule, preset_config, warmup_steps
 from emos_plugin.evaluation import act, evaluate_networks
 from emos_plugin.learner import LearnerConfig, LearnerNet, build_learner, configure_env, learner_for, raw_from_scaled
 from emos_plugin.normalization import NormalizerState, ObservationStats
+from emos_plugin.reference import check_ref_point, env_return_bound
 from emos_plugin.seeding import EVAL_SEEDS, SEED_SPACE, TRAIN_SEEDS, derived_seed, learner_generators
 from emos_plugin.weights import candidate_weights, gap_weight, least_covered_weight, warmup_weights
 from emos_plugin.vecenv import EnvStepCounter, counted_steps, make_training_env
@@ -110,7 +111,7 @@ class EMOS(PGMORL):
         delta_weight: float = 0.2,
         sparsity_coef: float = -1.0,
         env=None,
-        gamma: float = 0.995,
+        gamma: float = DEFAULT_GAMMA,
         project_name: str = "MORL-baselines",
         experiment_name: str = "EMOS",
         wandb_entity: Optional[str] = None,
@@ -313,13 +314,15 @@ class EMOS(PGMORL):
         return persistence.save_checkpoint(self, path)
 
     @classmethod
-    def load(cls, path: Union[str, os.PathLike], **overrides: Any) -> "EMOS":
+    def load(cls, path: Union[str, os.PathLike], allow_unsealed: bool = False, **overrides: Any) -> "EMOS":
         """Rebuild an EMOS from :meth:`save`'s file (or a checkpoint folder); ``overrides`` replace constructor args.
 
         Loads with ``torch.load(weights_only=True)``; a file that would unpickle objects raises
-        :class:`emos_plugin.persistence.UnsafeCheckpointError`. Logging is off unless ``log=True``.
+        :class:`emos_plugin.persistence.UnsafeCheckpointError`, one without a seal
+        :class:`~emos_plugin.persistence.CheckpointError` unless ``allow_unsealed``. Logging is off
+        unless ``log=True``.
         """
-        return persistence.load_checkpoint(path, cls, **overrides)
+        return persistence.load_checkpoint(path, cls, allow_unsealed, **overrides)
 
     # ----------------------------------------------------------------- evaluation
     @property
@@ -673,10 +676,12 @@ class EMOS(PGMORL):
                    **{f"emos/{k}": v for k, v in extra.items() if np.isscalar(v)}})
 
     def check_train_args(self, total_timesteps: int, ref_point: np.ndarray) -> np.ndarray:
-        """Validate :meth:`train`'s arguments; returns ``ref_point`` as an array."""
-        ref = np.asarray(ref_point, dtype=np.float64)
-        if ref.shape != (self.reward_dim,):
-            raise ValueError(f"ref_point must have length {self.reward_dim} (the reward dimension); got shape {ref.shape}")
+        """Validate :meth:`train`'s arguments; returns ``ref_point`` as an array.
+
+        ``ref_point`` follows :mod:`emos_plugin.reference`'s rule: one finite value per objective, each
+        below the largest return the env can reach (so that a return can dominate it).
+        """
+        ref = check_ref_point(ref_point, env_return_bound(self.env.envs[0]))
         need = self.warmup_steps_needed()
         if int(total_timesteps) != total_timesteps or total_timesteps < need:
             raise ValueError(
@@ -697,6 +702,8 @@ class EMOS(PGMORL):
         checkpoint_dir: Optional[Union[str, os.PathLike]] = None,
         checkpoint_every: int = 1,
         resume: Union[bool, str, os.PathLike] = False,
+        resume_changes: bool = False,
+        allow_unsealed: bool = False,
     ) -> None:
         """Warm-up, then generations until ``total_timesteps`` environment steps (Algorithm 1).
 
@@ -715,6 +722,10 @@ class EMOS(PGMORL):
             checkpoint_every: checkpoint interval in warm-up iterations / generations (>= 1).
             resume: True continues from ``checkpoint_dir/latest.pt`` when it exists (else starts fresh);
                 a checkpoint path continues from that file; the run then ends as the uninterrupted one.
+                A checkpoint of another run (seed, preset, EMOS configuration or another constructor
+                argument differs) is refused unless ``resume_changes``.
+            resume_changes: resume even if the settings differ from the checkpoint's (each change is logged).
+            allow_unsealed: resume from a checkpoint without a seal (its contents cannot be verified).
         """
         if ref_point is None:
             raise ValueError("ref_point is required (length = reward dimension)")
@@ -727,7 +738,7 @@ class EMOS(PGMORL):
             raise ValueError(f"num_eval_weights_for_eval must be >= 1; got {num_eval_weights_for_eval}")
         self.num_eval_weights_for_eval = num_eval_weights_for_eval
         checkpointer = persistence.Checkpointer(checkpoint_dir, checkpoint_every)
-        resumed = persistence.resume_into(self, resume, checkpoint_dir)
+        resumed = persistence.resume_into(self, resume, checkpoint_dir, resume_changes, allow_unsealed)
         self.warmup_done = self.warmup_done if resumed else 0
         self.total_timesteps = int(total_timesteps)
         self.ref_point = ref
