@@ -54,9 +54,11 @@ def check_resume(ckpt: dict, args: argparse.Namespace, config: dict, allow_chang
 
     The sizes (--pop-size, --num-envs, --steps-per-iteration) must match; a change of --seed,
     --preset, the EMOS configuration ``config`` (e.g. --member-normalizers), --gamma,
-    --warmup-iterations or --evolutionary-iterations is refused unless ``allow_changes``
+    --warmup-iterations, --evolutionary-iterations or of any learner setting (a checkpoint of an API run with
+    another learner) is refused unless ``allow_changes``
     (--allow-config-change); the library logs the changes when it restores the checkpoint.
     """
+    from emos_plugin.learner import learner_for
     from emos_plugin.persistence import comparable_args, refuse_or_log_differences, run_differences
 
     saved = comparable_args(ckpt["init_args"]) if isinstance(ckpt.get("init_args"), dict) else {}
@@ -67,6 +69,9 @@ def check_resume(ckpt: dict, args: argparse.Namespace, config: dict, allow_chang
         raise ValueError(f"--resume: the checkpoint cannot continue with {', '.join(bad)}: these sizes cannot change")
     init = {"seed": args.seed, "gamma": args.gamma, "warmup_iterations": args.warmup_iterations,
             "evolutionary_iterations": args.evolutionary_iterations}
+    # the learner the command line builds: the env's defaults with --num-envs / --steps-per-iteration
+    learner = learner_for(args.env, None, num_envs=args.num_envs, steps_per_iteration=args.steps_per_iteration)
+    init.update({f"learner.{k}": v for k, v in learner.to_dict().items()})
     try:
         refuse_or_log_differences(run_differences(ckpt, init, config, args.preset), allow_changes)
     except ValueError as err:

@@ -188,6 +188,13 @@ def set_learner_defaults(values: dict) -> None:
             kwargs.setdefault(k, v)
         original(self, *args, **kwargs)
     emos_module.EMOS.__init__ = __init__
+    from emos_plugin import learner as learner_module  # the command line's resume check builds the same learner
+
+    original_for = learner_module.learner_for
+
+    def learner_for(env_id, learner=None, **explicit):
+        return original_for(env_id, learner, **{**values, **{k: v for k, v in explicit.items() if v is not None}})
+    learner_module.learner_for = learner_for
 
 
 def _parse_values(text: str) -> dict:

@@ -126,3 +126,25 @@ def test_resume_from_an_unsealed_checkpoint_needs_the_flag(finished, tmp_path, c
     assert main([*resume, "--allow-unsealed"]) == 0
     err = _fails([*resume[:-1], "--allow-unsealed"], capsys)
     assert "--allow-config-change and --allow-unsealed apply only with --resume" in err
+
+
+def test_resume_precheck_refuses_a_checkpoint_with_another_learner():
+    # a checkpoint of an API run whose learner the command line cannot express is refused before anything opens
+    import argparse
+
+    from emos_plugin.cliargs import check_resume
+    from emos_plugin.config import EMOSConfig
+    from emos_plugin.learner import LearnerConfig
+
+    args = argparse.Namespace(env="mo-hopper-2d-v4", pop_size=4, num_envs=2, steps_per_iteration=64, seed=0,
+                              gamma=0.99, warmup_iterations=1, evolutionary_iterations=1, preset="default")
+    config = EMOSConfig().to_dict()
+    init = {"pop_size": 4, "seed": 0, "gamma": 0.99, "warmup_iterations": 1, "evolutionary_iterations": 1}
+    same = {"init_args": {**init, "learner": LearnerConfig(num_envs=2, steps_per_iteration=64).to_dict()},
+            "emos_config": config, "preset": "default"}
+    check_resume(same, args, config, allow_changes=False)  # the same run passes
+    other = {**same, "init_args": {**init, "learner": LearnerConfig(num_envs=2, steps_per_iteration=64,
+                                                                      log_std_init=-0.5).to_dict()}}
+    with pytest.raises(ValueError, match=r"--resume: the checkpoint is of a different run .*learner.log_std_init -0.5 -> 0.0"):
+        check_resume(other, args, config, allow_changes=False)
+    check_resume(other, args, config, allow_changes=True)  # allowed explicitly
