@@ -1,4 +1,4 @@
-"""A trained EMOS population as one adaptive agent: per-step policy selection (thesis 1.2, 4.1; issue 4).
+"""A trained EMOS population as one adaptive agent: per-step policy selection (thesis 1.2, 4.1).
 
 :class:`PopulationPolicy` picks, at every time step, the member of a population that best
 fits the current goal and acts with it. Strategies:
@@ -269,7 +269,7 @@ def _check_member_set(members: str) -> None:
 
 # --------------------------------------------------------------------------- the policy
 class PopulationPolicy(MOPolicy):
-    """A population acting as one agent: at every step the member chosen by ``strategy`` acts (issue 4, section 1).
+    """A population acting as one agent: at every step the member chosen by ``strategy`` acts.
 
     Args:
         source: a trained :class:`~emos_plugin.emos.EMOS`, a :class:`Population`, or the path of a checkpoint.

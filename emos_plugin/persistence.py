@@ -1,4 +1,4 @@
-"""Checkpoints of an EMOS run: save, load, resume (issue 4, section 2).
+"""Checkpoints of an EMOS run: save, load, resume.
 
 A checkpoint is one ``torch.save`` file holding only tensors and plain Python values
 (dict, list, tuple, str, int, float, bool, None). It is read back with
@@ -19,7 +19,7 @@ Files are written atomically (temporary file in the same folder, fsync, ``os.rep
 so a kill at any moment leaves either the previous or the new checkpoint, never a torn one;
 temporary files of killed writes are removed by the next write or resume.
 
-Every file is sealed (issue 10): a ``seal`` entry holds a seal schema version and the sha256 of
+Every file is sealed: a ``seal`` entry holds a seal schema version and the sha256 of
 the payload and of its parts (:func:`seal`). Reading verifies it (:func:`verify_seal`) and
 restoring compares the payload's keys, tensor shapes and list lengths with ``state_dict`` of the
 freshly built EMOS it is restored into (:func:`check_structure`), so a damaged or hand-edited

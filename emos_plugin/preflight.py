@@ -2,7 +2,7 @@
 
 Each check raises ``ValueError`` with one line naming the command-line option, so that the
 command lines print it and exit with code 2 instead of failing with a traceback after a
-run's worth of training (issue 10).
+run's worth of training.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Chaos test of `emos train --checkpoint-dir ... --resume`: kill -9, resume, compare bit for bit (issue 10).
+"""Chaos test of `emos train --checkpoint-dir ... --resume`: kill -9, resume, compare bit for bit.
 
 A small run is first trained without interruption (the reference), once per mode: shared
 normalizers, per-member normalizers, and two worker processes (``--workers 2``, per-member

@@ -1,4 +1,4 @@
-"""Evidence for per-step policy selection at inference (issue 4, section 4; docs/inference.md).
+"""Evidence for per-step policy selection at inference (docs/inference.md).
 
 Deterministic steps (training resumes from its checkpoints when re-run):
 

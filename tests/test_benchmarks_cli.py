@@ -57,7 +57,7 @@ def test_env_protocol_presets():
     assert resolve_env("mo-hopper-v4").ref_point == (-100.0, -100.0, -100.0)
 
 
-# ------------------------------------------------------------------ issue 10: the whole grid is checked before the first run
+# ------------------------------------------------------------------ the whole grid is checked before the first run
 def _needs_highway(**kwargs):
     raise ModuleNotFoundError("No module named 'highway_env'", name="highway_env")
 

@@ -1,4 +1,4 @@
-"""Checkpoints are sealed: damaged, hand-edited or foreign files are refused with one line, never re-saved (issue 10)."""
+"""Checkpoints are sealed: damaged, hand-edited or foreign files are refused with one line, never re-saved."""
 
 import copy
 import logging

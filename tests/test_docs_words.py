@@ -33,3 +33,16 @@ def test_the_word_list_catches_process_words():
 @pytest.mark.parametrize("path", DOCS, ids=lambda p: str(p.relative_to(ROOT)))
 def test_documents_have_no_process_words(path):
     assert process_words(path.read_text()) == []
+
+
+SOURCES = sorted(p for pattern in ("emos_plugin/*.py", "benchmarks/*.py", "benchmarks/adapters/*.py", "scripts/*",
+                                   "benchmarks/configs/*.toml", "tests/*.py")
+                 for p in ROOT.glob(pattern) if p.name != "test_docs_words.py" and p.is_file())
+CODE_WORDS = [r"\bsessions?\b", r"\bissue \d+", r"\bissue's\b", r"\bthe brief\b", r"\.\./shared"]
+
+
+@pytest.mark.parametrize("path", SOURCES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_code_and_configs_have_no_process_words(path):
+    hits = [f"line {n}: {m.group(0)!r}" for n, line in enumerate(path.read_text().splitlines(), 1)
+            for pattern in CODE_WORDS for m in re.finditer(pattern, line, flags=re.IGNORECASE)]
+    assert hits == []

@@ -1,4 +1,4 @@
-"""A training process killed with SIGKILL resumes from its last checkpoint and finishes (issue 4, section 2)."""
+"""A training process killed with SIGKILL resumes from its last checkpoint and finishes."""
 
 import json
 import os
