@@ -115,9 +115,8 @@ def test_the_committed_manifest_names_every_record_folder_and_the_docs_commands_
     assert committed <= listed  # every committed folder belongs to an experiment
     for exp in manifest.values():
         for folder in exp.folders:
-            assert (ROOT / folder / "runs").is_dir() or exp.name == "heldout-1m-charged", folder
-    assert manifest["heldout-1m-charged"].folders == ("benchmarks/results-heldout-1m-charged",)
-    for doc in ("BENCHMARKS.md", "docs/ablation.md"):
+            assert (ROOT / folder / "runs").is_dir(), folder
+    for doc in ("BENCHMARKS.md", "docs/ablation.md", "docs/tuning.md"):
         for kind, name in re.findall(r"python -m benchmarks (report|ablation) ([a-z0-9-]+)", (ROOT / doc).read_text()):
             if name.startswith("results"):  # a folder argument (the quick start's, a grid's own --out)
                 continue
