@@ -681,7 +681,7 @@ class EMOS(PGMORL):
         ``ref_point`` follows :mod:`emos_plugin.reference`'s rule: one finite value per objective, each
         below the largest return the env can reach (so that a return can dominate it).
         """
-        ref = check_ref_point(ref_point, env_return_bound(self.env.envs[0]))
+        ref = check_ref_point(ref_point, env_return_bound(self.env.unwrapped.envs[0]))
         need = self.warmup_steps_needed()
         if int(total_timesteps) != total_timesteps or total_timesteps < need:
             raise ValueError(
