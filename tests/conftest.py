@@ -36,3 +36,20 @@ def tiny_kwargs():
 @pytest.fixture
 def ref2():
     return np.array([-100.0, -100.0])
+
+
+@pytest.fixture
+def logged_rows(monkeypatch) -> list:
+    """Every row logged to a wandb run during the test (the rows still reach the run)."""
+    import wandb
+
+    logged: list[dict] = []
+    real_log = wandb.sdk.wandb_run.Run.log
+
+    def record(run, data, *args, **kwargs):
+        logged.append(dict(data))
+        return real_log(run, data, *args, **kwargs)
+
+    # wandb.init rebinds the module-level wandb.log to the run's log method, so patch the class
+    monkeypatch.setattr(wandb.sdk.wandb_run.Run, "log", record)
+    return logged

@@ -8,16 +8,8 @@ from emos_plugin import EMOS
 from tests.conftest import tiny_budget
 
 
-def test_logged_keys(tmp_path, tiny_kwargs, monkeypatch):
-    logged: list[dict] = []
-    real_log = wandb.sdk.wandb_run.Run.log
-
-    def record(run, data, *args, **kwargs):
-        logged.append(dict(data))
-        return real_log(run, data, *args, **kwargs)
-
-    # wandb.init rebinds the module-level wandb.log to the run's log method, so patch the class
-    monkeypatch.setattr(wandb.sdk.wandb_run.Run, "log", record)
+def test_logged_keys(tmp_path, tiny_kwargs, logged_rows):
+    logged = logged_rows
     agent = EMOS("mo-hopper-2d-v4", seed=0, **{**tiny_kwargs, "log": True}, wandb_mode="offline",
                  wandb_dir=str(tmp_path))
     agent.train(tiny_budget(agent, 2), ref_point=np.array([-100.0, -100.0]))

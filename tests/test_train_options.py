@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 import torch
-import wandb
 from torch.nn.utils import parameters_to_vector
 
 from emos_plugin import EMOS
@@ -49,15 +48,8 @@ def test_a_generation_with_two_children_fine_tunes_and_records_both():
 
 
 @pytest.mark.slow
-def test_known_pareto_front_gives_the_logged_igd(tmp_path, monkeypatch):
-    logged: list[dict] = []
-    real_log = wandb.sdk.wandb_run.Run.log
-
-    def record(run, data, *args, **kwargs):
-        logged.append(dict(data))
-        return real_log(run, data, *args, **kwargs)
-
-    monkeypatch.setattr(wandb.sdk.wandb_run.Run, "log", record)
+def test_known_pareto_front_gives_the_logged_igd(tmp_path, logged_rows):
+    logged = logged_rows
     agent = EMOS("mo-hopper-2d-v4", seed=0, **{**SMALL, "log": True}, wandb_mode="offline", wandb_dir=str(tmp_path))
     known = [np.array([200.0, 0.0]), np.array([0.0, 150.0])]
     agent.train(agent.warmup_steps_needed(), ref_point=REF, known_pareto_front=known)
