@@ -4,8 +4,9 @@ A markdown table that follows ``python -m benchmarks report EXPERIMENT`` (or ``a
 document, up to the next ``##`` heading or the next such command, quotes that experiment's report (its
 ``report`` folder's ``report.md``, or its ``ablation`` file, in ``benchmarks/experiments.toml``). Every number
 of such a table must appear, written the same way (digits, separators and rounding), somewhere in that
-report; :func:`unproduced` lists those that do not. ``python -m benchmarks.doccheck BENCHMARKS.md
-docs/ablation.md`` prints them.
+report; :func:`unproduced` lists those that do not. ``python -m benchmarks.doccheck [DOC ...]`` prints them
+(default: README.md, BENCHMARKS.md and docs/*.md, the documents ``tests/test_docs_numbers.py`` checks; the dated
+archive under docs/archive/ is left as it was written).
 """
 
 from __future__ import annotations
@@ -48,8 +49,15 @@ def unproduced(doc: str, reports: dict[str, str]) -> list[tuple[int, str, str]]:
     return missing
 
 
+def default_docs() -> list[str]:
+    """README.md, BENCHMARKS.md and docs/*.md, relative to the repository root."""
+    from benchmarks.experiments import ROOT
+
+    return ["README.md", "BENCHMARKS.md", *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "docs").glob("*.md"))]
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Print the unproduced numbers of the documents given (default BENCHMARKS.md); exit 1 when any."""
+    """Print the unproduced numbers of the documents given (default :func:`default_docs`); exit 1 when any."""
     from benchmarks.experiments import ROOT, load_manifest
 
     manifest = load_manifest()
@@ -60,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
         if any(p.exists() for p in paths):
             reports[name] = "\n".join(p.read_text() for p in paths if p.exists())
     bad = 0
-    for doc in argv or ["BENCHMARKS.md"]:
+    for doc in argv or default_docs():
         for lineno, number, name in unproduced((ROOT / doc).read_text(), reports):
             print(f"{doc}:{lineno}: {number} is not in the report of {name}")
             bad += 1
