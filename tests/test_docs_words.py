@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-DOCS = [ROOT / "README.md", ROOT / "BENCHMARKS.md", *sorted((ROOT / "docs").glob("*.md"))]
+DOCS = [ROOT / "README.md", ROOT / "BENCHMARKS.md", *sorted((ROOT / "docs").rglob("*.md"))]  # the archive too
 # Words that describe the making of the project, not the project (case-insensitive regular expressions).
 PROCESS_WORDS = [
     r"\bsessions?\b", r"\bissue \d+", r"\bissue's\b", r"\bthe brief\b", r"\bbrief's\b", r"lead-measured",
