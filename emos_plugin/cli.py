@@ -31,8 +31,12 @@ def add_train_parser(sub: argparse._SubParsersAction) -> None:
                    help="named EMOS configuration: default, thesis, or independent (the control)")
     p.add_argument("--num-envs", type=int, default=4)
     p.add_argument("--steps-per-iteration", type=int, default=2048)
-    p.add_argument("--warmup-iterations", type=int, default=80)
-    p.add_argument("--evolutionary-iterations", type=int, default=20)
+    p.add_argument("--warmup-iterations", type=int, default=None,
+                   help="MOPPO iterations per member in the warm-up, >= 1 (default: derived from --steps, "
+                        "emos_plugin.config.budget_schedule, as EMOS())")
+    p.add_argument("--evolutionary-iterations", type=int, default=None,
+                   help="MOPPO iterations of the selected member per generation, >= 1 (default: derived from "
+                        "the warm-up, as EMOS())")
     p.add_argument("--gamma", type=float, default=DEFAULT_GAMMA,
                    help=f"discount factor, in (0, 1] (default: {DEFAULT_GAMMA}, as EMOS())")
     p.add_argument("--wandb-mode", choices=["offline", "online", "disabled"], default=None,
@@ -110,7 +114,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         check_parallel(args.workers, args.backend, args.address, config.member_normalizers)
     except ValueError as err:
         raise ValueError(f"--workers/--backend/--address: {err} (--member-normalizers)") from None
-    need = warmup_steps(args.warmup_iterations, args.pop_size, args.num_envs, args.steps_per_iteration)
+    # a derived warm-up needs at least one iteration per member (the same check as EMOS.check_train_args)
+    need = warmup_steps(args.warmup_iterations or 1, args.pop_size, args.num_envs, args.steps_per_iteration)
     if args.steps < need:  # the same check as EMOS.check_train_args, before a wandb run is opened
         raise ValueError(f"total_timesteps must be >= {need} for the warm-up (warmup_iterations x pop_size x "
                          f"num_envs x steps_per_iteration); got {args.steps} (--steps)")
@@ -153,6 +158,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     summary = {"env": args.env, "seed": args.seed, "preset": agent.preset, "workers": agent.workers,
                "backend": agent.backend, "global_step": agent.global_step,
                "eval_steps": agent.eval_steps, "generations": agent.generation,
+               "warmup_iterations": agent.warmup_iterations, "evolutionary_iterations": agent.evolutionary_iterations,
                "children_dominated_share": agent.children_dominated_share(),
                "children_accepted_share": agent.children_accepted_share(),
                "hypervolume": hypervolume(ref, list(front)), "sparsity": sparsity(list(front)),

@@ -31,6 +31,25 @@ def test_train_writes_front_and_summary(tmp_path):
     assert list((out / "wandb").glob("offline-run-*"))
 
 
+@pytest.mark.slow
+def test_train_derives_the_schedule_from_the_budget_as_the_api_does(tmp_path):
+    """Without --warmup-iterations / --evolutionary-iterations the CLI runs budget_schedule's lengths (PGMORL's
+    80-iteration warm-up would need 80 x 4 x 256 = 81,920 steps here); a given value is kept."""
+    from emos_plugin.config import budget_schedule
+
+    sizes = ["--num-envs", "2", "--steps-per-iteration", "128", "--no-progress", "--wandb-mode", "disabled"]
+    steps = 3 * 4 * 256 * 2  # warm-up 6144 // (3 x 4 x 256) = 2 iterations, generations 2 // 4 -> 1
+    assert budget_schedule(steps, 4, 256) == (2, 1)
+    rc = main(["train", "--env", "mo-hopper-2d-v4", "--steps", str(steps), "--out", str(tmp_path / "a"), *sizes])
+    summary = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert rc == 0 and (summary["warmup_iterations"], summary["evolutionary_iterations"]) == (2, 1)
+    assert summary["generations"] >= 1 and summary["global_step"] >= 2 * 4 * 256
+    rc = main(["train", "--env", "mo-hopper-2d-v4", "--steps", str(steps), "--out", str(tmp_path / "b"), *sizes,
+               "--warmup-iterations", "1"])
+    summary = json.loads((tmp_path / "b" / "summary.json").read_text())
+    assert rc == 0 and (summary["warmup_iterations"], summary["evolutionary_iterations"]) == (1, 1)
+
+
 def test_train_rejects_small_budget_before_training(tmp_path, capsys):
     with pytest.raises(SystemExit) as err:
         main(["train", "--env", "mo-hopper-2d-v4", "--steps", "100", "--out", str(tmp_path / "r"),
