@@ -10,6 +10,7 @@ from benchmarks.family import PRIMARY_METRIC, Family, build_family, paired_on_se
 TABLE_METRICS = ("hypervolume", "eum", "sparsity", "cardinality", "igd")
 PAIRED_METRICS = ("hypervolume", "eum", "cardinality", "sparsity", "igd")
 DIGITS = {"hypervolume": 0, "eum": 1, "sparsity": 1, "cardinality": 1, "igd": 2}
+LOWER_IS_BETTER = ("sparsity", "igd")  # their verdicts name the better algorithm, not the higher value
 EQUAL_BUDGET_TOLERANCE = 0.05  # mean training steps within 5% of each other count as one budget
 UNEQUAL = "⚠"
 
@@ -188,10 +189,17 @@ def paired_table(rules, budget: str, focus_algos: tuple = ("emos",), family: Fam
     return "\n".join(lines) + "\n"
 
 
+def _named_verdict(verdict: str, a: str, b: str, metric: str) -> str:
+    """"A higher" / "B higher" with the labels; for a lower-is-better metric, the better one: "B lower (better)"."""
+    if metric in LOWER_IS_BETTER and verdict in ("A higher", "B higher"):
+        return f"{b if verdict == 'A higher' else a} lower (better)"
+    return verdict.replace("A", a, 1).replace("B", b, 1)
+
+
 def _paired_line(env, rule, m, a, b, seeds, va, vb, p, entry, family, flag: str = "") -> str:
     est, ci = _fmt_paired(p, DIGITS[m])
     d = DIGITS[m]
-    verdict = p.verdict.replace("A", a, 1).replace("B", b, 1) + (" (weak)" if p.weak else "") + flag
+    verdict = _named_verdict(p.verdict, a, b, m) + (" (weak)" if p.weak else "") + flag
     if entry is None:
         fam = "exploratory"
     else:

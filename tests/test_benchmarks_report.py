@@ -58,6 +58,10 @@ def test_report_from_a_small_results_dir(tmp_path):
     assert "ratio 1.03" in hv_gpi and "not established" in hv_gpi
     eum = next(line for line in paired if "| eum | EMOS | CAPQL |" in line)
     assert "| diff +" in eum and "ratio" not in eum  # EUM is compared by difference, never by ratio
+    # IGD to the union {(110,0),(0,110)}: EMOS 10 and 0, CAPQL's (40,0) (70 + sqrt(40^2 + 110^2)) / 2 = 93.52 on
+    # both seeds; EMOS - CAPQL = -83.52, -93.52, interval [-152, -25]: lower is better, the verdict names EMOS
+    igd = next(line for line in paired if "| igd | EMOS | CAPQL |" in line)
+    assert "| diff -88.52 |" in igd and "| EMOS lower (better) |" in igd and "CAPQL higher" not in igd
     assert "IGD reference fronts" in md and "union of the final fronts of all 6 runs at budget min1" in md
     import json
 
