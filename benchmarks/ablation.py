@@ -201,20 +201,28 @@ def primary_section(rows: list[dict], emos: str | None = None, control: str | No
 
     emos, control = emos or EMOS_LABEL, control or CONTROL
 
-    tests = []
+    tests, skipped = [], []
     for env in sorted({r["env"] for r in rows}):
-        a, b = ({r["seed"]: r["hv"] for r in rows if r["env"] == env and r["label"] == lab} for lab in (emos, control))
-        seeds = sorted(set(a) & set(b))
+        a, b = ({r["seed"]: r for r in rows if r["env"] == env and r["label"] == lab} for lab in (emos, control))
+        # a pair across library releases is no primary comparison: the env itself may differ between them
+        mixed = {s: version_differences(a[s].get("versions") or {}, b[s].get("versions") or {})
+                 for s in set(a) & set(b)}
+        seeds = sorted(s for s, d in mixed.items() if not d)
+        skipped += [f"{env} seed {s} ({', '.join(d)})" for s, d in sorted(mixed.items()) if d]
         if seeds:
-            tests.append((env, seeds, compare("hypervolume", [a[s] for s in seeds], [b[s] for s in seeds])))
+            tests.append((env, seeds, compare("hypervolume", [a[s]["hv"] for s in seeds],
+                                              [b[s]["hv"] for s in seeds])))
+    note = (f" Not in the family, the runs of a pair being on different library versions: {'; '.join(skipped)}."
+            if skipped else "")
     if not tests:
-        return (f"No primary comparison on this page ({emos} and {control} share no env and seed): every "
-                "pairing below is exploratory (no correction for multiple comparisons).")
+        return (f"No primary comparison on this page ({emos} and {control} share no env and seed on the same "
+                f"library versions): every pairing below is exploratory (no correction for multiple comparisons)."
+                + note)
     adjusted, rejected = holm([p.p for _, _, p in tests], ALPHA)
     out = [f"Primary comparisons: {emos} against {control}, hypervolume (final front as recorded: archive and "
            f"population) per env, Holm-corrected over these {len(tests)} (alpha {ALPHA}; p: paired t-test on the "
            "per-seed differences; established when Holm rejects and Fieller's interval agrees; 'weak': the bound "
-           "nearest 1 within 2% of 1). **Every other pairing on this page is exploratory** (uncorrected).", "",
+           "nearest 1 within 2% of 1). **Every other pairing on this page is exploratory** (uncorrected)." + note, "",
            "| env | seeds | HV ratio | 95% interval | p | Holm p | verdict |", "|---|---|---|---|---|---|---|"]
     for (env, seeds, p), adj, rej in zip(tests, adjusted, rejected):
         verdict = p.verdict if rej else "not established"

@@ -117,6 +117,21 @@ def test_a_pairing_across_library_versions_is_marked():
     assert "torch" not in md and "wandb" not in md  # equal, or not a package that changes the numbers
 
 
+def test_the_primary_family_pairs_only_runs_on_the_same_library_versions():
+    from benchmarks.ablation import primary_section
+
+    old, new = {"mujoco": "4.0.1"}, {"mujoco": "4.1.0"}
+    rows = [dict(_run("EMOS", s, hv), versions=new) for s, hv in enumerate((120.0, 130.0, 125.0))]
+    rows += [dict(_run("MOPPO-indep", s, hv), versions=old if s == 2 else new) for s, hv in enumerate((100.0, 101.0, 99.0))]
+    md = primary_section(rows)
+    line = next(line for line in md.splitlines() if line.startswith("| e |"))
+    # seed 2's control ran on another MuJoCo: the ratio is (120 + 130) / (100 + 101) = 1.24 on seeds 0, 1 only
+    assert line.startswith("| e | 0, 1 | 1.24 |")
+    assert "Not in the family, the runs of a pair being on different library versions: e seed 2 (mujoco 4.1.0 / 4.0.1)" in md
+    only_mixed = [dict(r, versions=old) if r["label"] == "MOPPO-indep" else r for r in rows]
+    assert primary_section(only_mixed).startswith("No primary comparison on this page")
+
+
 def test_the_page_states_its_primary_family_with_holm_and_marks_weak_verdicts():
     from benchmarks.ablation import primary_section
     from benchmarks.stats import holm
