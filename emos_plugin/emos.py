@@ -18,54 +18,27 @@ from morl_baselines.common.evaluation import log_all_multi_policy_metrics
 from morl_baselines.common.performance_indicators import sparsity
 from morl_baselines.multi_policy.pgmorl.pgmorl import PGMORL
 from morl_baselines.single_policy.ser.mo_ppo import MOPPO
-from torch.nn.utils import parameters_to_vector
 from tqdm.auto import tqdm
 
 from emos_plugin import evolution as ev
 from emos_plugin import persistence
-from emos_plugin import selection as sel
 from emos_plugin.config import DEFAULT_GAMMA, EMOSConfig, budget_schedule, preset_config, warmup_steps
-from emos_plugin.evaluation import act, evaluate_networks
-from emos_plugin.learner import LearnerConfig, LearnerNet, build_learner, configure_env, learner_for, raw_from_scaled
+from emos_plugin.evaluation import evaluate_networks
+from emos_plugin.learner import LearnerConfig, LearnerNet, build_learner, configure_env, learner_for
+from emos_plugin.learner_protocol import Learner
 from emos_plugin.normalization import NormalizerState, ObservationStats
+from emos_plugin.pipeline import Fitness, Pipeline, View, gap_target, iterations_within, vary
+from emos_plugin.population import ArchivedPolicy, Member, stacked
 from emos_plugin.reference import check_ref_point, env_return_bound
 from emos_plugin.seeding import EVAL_SEEDS, SEED_SPACE, TRAIN_SEEDS, derived_seed, learner_generators
-from emos_plugin.weights import candidate_weights, gap_weight, least_covered_weight, warmup_weights
+from emos_plugin.weights import warmup_weights
 from emos_plugin.vecenv import EnvStepCounter, counted_steps, make_training_env
-from emos_plugin.workers import EvalTask, TrainTask, WorkerSpec, check_parallel, eval_tasks, make_pool, \
+from emos_plugin.workers import WorkerSpec, check_parallel, eval_tasks, make_pool, \
     merge_evaluations
 
 logger = logging.getLogger(__name__)
 SUPPORTED_REWARD_DIMS = (2, 3)
 _SEED_SPACE, _TRAIN_SEEDS, _EVAL_SEEDS = SEED_SPACE, TRAIN_SEEDS, EVAL_SEEDS
-
-
-@dataclass
-class ArchivedPolicy:
-    """A policy of the Pareto archive: a copy of its network, the observation statistics it was evaluated with
-    and the discount factor of the run.
-
-    Implements morl-baselines' ``MOPolicy.eval(obs, w)`` (deterministic mean action on the
-    normalized observation), so ``eval_mo`` / ``policy_evaluation_mo`` accept it directly.
-    """
-
-    network: th.nn.Module
-    obs_stats: ObservationStats
-    weights: np.ndarray
-    global_step: int
-    member: int
-    gamma: float = 0.99
-    action_low: Optional[np.ndarray] = None
-    action_high: Optional[np.ndarray] = None
-    reward_scale: Optional[np.ndarray] = None  # (m,) normalized-to-raw reward factors of its training statistics
-    eval_seed: Optional[int] = None  # reset seed of episode 0 of the evaluation that archived it
-
-    def eval(self, obs: np.ndarray, w: Optional[np.ndarray] = None) -> np.ndarray:
-        """Action (float32 array) for one raw observation, clipped to the action bounds as in training."""
-        a = act(self.network, self.obs_stats.transform(np.asarray(obs))[None])[0]
-        if self.action_low is not None:
-            a = np.clip(a, self.action_low, self.action_high).astype(np.float32)
-        return a
 
 
 @dataclass
@@ -181,6 +154,9 @@ class EMOS(PGMORL):
         self.preset = preset
         self.backend = check_parallel(workers, backend, address, self.config.member_normalizers)
         self.workers, self.address = int(workers), address
+        if self.backend != "inline" and type(self).make_learner is not EMOS.make_learner:
+            raise ValueError(f"backend {self.backend!r} trains MOPPO in its workers; a learner of make_learner "
+                             "trains in process (workers=1)")
         self._pool = None
         for name, value in (("warmup_iterations", warmup_iterations), ("evolutionary_iterations", evolutionary_iterations)):
             if value is not None and (isinstance(value, bool) or int(value) != value or value < 1):
@@ -242,7 +218,7 @@ class EMOS(PGMORL):
         configure_env(self.env, lrn)
         # PGMORL's MOPPONets are kept when the learner's networks are MOPPONet's own (the same random draws)
         if lrn.default_network():
-            nets = [a.networks for a in self.agents]
+            nets = [a.networks for a in self._pgmorl_agents]
             with th.no_grad():
                 for net in nets:
                     net.actor_logstd.fill_(float(lrn.log_std_init))
@@ -252,22 +228,21 @@ class EMOS(PGMORL):
         self.networks = nets
         # np_random (PGMORL's, from the seed) feeds EMOS's operators only; each learner shuffles with its own
         rngs = learner_generators(seed, pop_size)
-        self.agents = [build_learner(i, nets[i], a.np_weights, self.env, lrn, train_gamma, self.log, self.device,
-                                     self.seed, rngs[i]) for i, a in enumerate(self.agents)]
+        learners = [self.make_learner(i, nets[i], a.np_weights, rngs[i]) for i, a in enumerate(self._pgmorl_agents)]
+        del self._pgmorl_agents
+        # one record per member; with member_normalizers each starts from the fresh env's moments, else the
+        # member's normalizer is a view of the env's shared statistics
+        own = self.config.member_normalizers
+        self.members = [Member(i, a, self.env, NormalizerState.capture(self.env) if own else None,
+                               self.config.num_eval_episodes, self.reward_dim, lrn.obs_stats)
+                        for i, a in enumerate(learners)]
         self.delta_weight = delta_weight
         # PGMORL's performance buffer and prediction model are not used by EMOS (thesis 4.1); its __init__ builds
         # them unconditionally (small and empty), so they are only dropped here
         self.predictor = self.population = None
         self.origin = origin
-        for agent, w in zip(self.agents, warmup_weights(pop_size, self.reward_dim)):
-            self._set_weight(agent, w)
-        self.evaluations = np.zeros((pop_size, self.reward_dim))
-        self.episode_returns = np.zeros((pop_size, self.config.num_eval_episodes, self.reward_dim))
-        self.eval_seeds = np.zeros(pop_size, dtype=np.int64)  # reset seed of episode 0 of each member's evaluation
-        self.fitness_values = np.zeros(pop_size)
-        # Each member's normalizer moments (all equal to the fresh env's at the start); see member_normalizers.
-        self.normalizers = [NormalizerState.capture(self.env) for _ in range(pop_size)]
-        self.roots = np.arange(pop_size)  # the warm-up member each member descends from (crossover_mode="related")
+        for member, w in zip(self.members, warmup_weights(pop_size, self.reward_dim)):
+            member.set_weight(w)
         self.train_iterations = 0  # MOPPO iterations run so far, all members (fresh starts, learning-rate annealing)
         self.eval_steps = 0  # environment steps spent in evaluations (not part of global_step)
         self.evaluations_done = 0
@@ -301,9 +276,35 @@ class EMOS(PGMORL):
 
     @staticmethod
     def _set_weight(agent: MOPPO, weight: np.ndarray) -> None:
+        """Give a learner ``weight`` (as :meth:`Member.set_weight`)."""
         w = np.asarray(weight, dtype=np.float32)
         agent.change_weights(w)
         agent.np_weights = w  # MOPPO.change_weights leaves np_weights stale
+
+    # ----------------------------------------------------------------- the members
+    def make_learner(self, i: int, network: th.nn.Module, weight: np.ndarray, rng: np.random.Generator) -> Learner:
+        """Member ``i``'s learner on the training env (the seam, :class:`emos_plugin.learner_protocol.Learner`):
+        :class:`~emos_plugin.learner.ConfiguredMOPPO` on ``network``; override to train members with another
+        learner (in process: ``workers=1``). ``rng`` is the member's own numpy generator (from the seed)."""
+        return build_learner(i, network, weight, self.env, self.learner, self.train_gamma, self.log, self.device,
+                             self.seed, rng)
+
+    @property
+    def agents(self) -> List[MOPPO]:
+        """The members' learners (MOPPO agents) in member order (a new list; the members are :attr:`members`)."""
+        return [m.learner for m in self.members]
+
+    @agents.setter
+    def agents(self, value: List[MOPPO]) -> None:
+        if "members" in self.__dict__:
+            raise AttributeError("EMOS.agents is read-only: each member's learner lives in EMOS.members[i].learner")
+        self._pgmorl_agents = list(value)  # PGMORL's __init__ builds learners that EMOS replaces with its own
+
+    evaluations = stacked("evaluation", doc="(P, m) the members' last evaluations (mean discounted return).")
+    episode_returns = stacked("episode_returns", doc="(P, E, m) per-episode returns of the members' last evaluations.")
+    eval_seeds = stacked("eval_seed", np.int64, doc="(P,) reset seed of episode 0 of each member's last evaluation.")
+    roots = stacked("root", np.int64, doc="(P,) the warm-up member each member descends from (lineage root).")
+    fitness_values = stacked("fitness", doc="(P,) the members' fitness (4.3) of the last fitness step.")
 
     # ----------------------------------------------------------------- persistence
     def save(self, path: Union[str, os.PathLike]) -> "os.PathLike":
@@ -327,24 +328,17 @@ class EMOS(PGMORL):
     # ----------------------------------------------------------------- evaluation
     @property
     def normalizers(self) -> List[NormalizerState]:
-        """Each member's normalizer moments (:meth:`member_normalizer`): with ``member_normalizers`` its own,
-        else a copy of the population's shared statistics as they are now (never stale; writes to it are dropped)."""
-        if self.config.member_normalizers:
-            return self._normalizers
-        shared = NormalizerState.capture(self.env)
-        return [shared.copy() for _ in range(len(self.agents))]
-
-    @normalizers.setter
-    def normalizers(self, value: List[NormalizerState]) -> None:
-        self._normalizers = list(value)
+        """Each member's normalizer moments (:attr:`Member.normalizer`): with ``member_normalizers`` its own,
+        else a copy of the population's shared statistics as they are now (never stale)."""
+        return [m.normalizer for m in self.members]
 
     def member_normalizer(self, i: int) -> NormalizerState:
         """Normalizer moments member ``i`` trains with: its own, or the population's shared ones (the training env's)."""
-        return self._normalizers[i] if self.config.member_normalizers else NormalizerState.capture(self.env)
+        return self.members[i].normalizer
 
     def member_obs_stats(self, i: int) -> ObservationStats:
         """Frozen observation statistics member ``i`` is evaluated with (its own training statistics)."""
-        return self.learner.obs_stats(self.member_normalizer(i))
+        return self.members[i].obs_stats()
 
     def obs_stats(self) -> ObservationStats:
         """Frozen copy of the observation statistics currently in the training env (the shared ones without
@@ -369,204 +363,93 @@ class EMOS(PGMORL):
         All members of one call share the evaluation seed (the same start states); evaluation steps are
         counted in ``eval_steps``. Every evaluated member is offered to the Pareto ``archive``.
         """
-        members = list(range(len(self.agents))) if members is None else list(members)
+        members = list(range(len(self.members))) if members is None else list(members)
         t0 = time.perf_counter()
-        norms = [self.member_normalizer(i) for i in members]
+        norms = [self.members[i].normalizer for i in members]
         stats = [self.learner.obs_stats(n) for n in norms]
         seed = self._next_eval_seed()
         E, det = self.config.num_eval_episodes, self.config.deterministic_eval
         if self._pool is None:
-            returns, lengths = evaluate_networks([self.agents[i].networks for i in members], self.env_id, stats, E,
+            returns, lengths = evaluate_networks([self.members[i].network for i in members], self.env_id, stats, E,
                                                  self.gamma, seed, det, return_lengths=True, members=members,
                                                  horizon=self.config.eval_horizon)
         else:
-            parts = eval_tasks([self.agents[i].networks.state_dict() for i in members], stats, E, self.workers,
+            parts = eval_tasks([self.members[i].network.state_dict() for i in members], stats, E, self.workers,
                                self.gamma, seed, det, members, self.config.eval_horizon)
             returns, lengths = merge_evaluations(parts, self._pool.map("evaluate", [t for _, t in parts]),
                                                  len(members), E, self.reward_dim)
         self.eval_steps += int(lengths.sum())
-        space = self.action_space
         for row, i in enumerate(members):
-            self.episode_returns[i] = returns[row]
-            self.evaluations[i] = returns[row].mean(axis=0)
-            self.eval_seeds[i] = seed
-            agent = self.agents[i]
-            policy = ArchivedPolicy(agent.networks, stats[row], agent.np_weights.copy(), self.global_step, i, self.gamma,
-                                    np.asarray(space.low), np.asarray(space.high), norms[row].reward_scale(), seed)
-            self.archive.add(policy, self.evaluations[i].copy())
+            member = self.members[i]
+            member.record_evaluation(returns[row], seed)
+            policy = member.policy(stats[row], norms[row], self.global_step, self.gamma, self.action_space)
+            self.archive.add(policy, member.evaluation.copy())
         self.timings["eval"] += time.perf_counter() - t0
         return self.evaluations[members]
 
-    # ----------------------------------------------------------------- selection & evolution
-    def _stack_ranges(self) -> tuple:
-        """Objective (low, span) over the population's evaluations and the archive's."""
-        return sel.objective_ranges(np.vstack([self.evaluations, *self.archive.evaluations]))
+    # ----------------------------------------------------------------- the steps of a generation (pipeline)
+    @property
+    def pipeline(self) -> Pipeline:
+        """The generation's steps chosen by :attr:`config` (:class:`emos_plugin.pipeline.Pipeline`, rebuilt when it changes)."""
+        if getattr(self, "_pipeline_of", None) is not self.config:
+            self._pipeline, self._pipeline_of = Pipeline.from_config(self.config), self.config
+        return self._pipeline
 
-    def _ranges(self) -> Optional[tuple]:
-        """Objective ranges of selection and gaps: over the archive and the population ("range"), else None."""
-        return self._stack_ranges() if self.config.selection_scale == "range" else None
-
-    def _regret_reference(self, ref_point: np.ndarray) -> np.ndarray:
-        if self.config.regret_reference == "ideal":
-            return sel.ideal_point(np.vstack([self.evaluations, *self.archive.evaluations]))
-        return ref_point
+    def view(self, ref_point: Optional[np.ndarray] = None, total_timesteps: Optional[int] = None) -> View:
+        """The population as the plain arrays a generation's steps read (:class:`emos_plugin.pipeline.View`)."""
+        return View(self.evaluations, self.episode_returns,
+                    np.asarray(self.archive.evaluations, dtype=np.float64).reshape(-1, self.reward_dim),
+                    np.stack([m.weight for m in self.members]), self.roots, self.budget_used,
+                    getattr(self, "total_timesteps", 0) if total_timesteps is None else int(total_timesteps),
+                    self.ref_point if ref_point is None else np.asarray(ref_point), self.delta_weight,
+                    self.learner.scalarization)
 
     def selection(self, ref_point: np.ndarray) -> dict:
         """Selection scores S (4.2) of the members on their current evaluations and the members chosen to update."""
-        cfg, T = self.config, self.total_timesteps
-        ranges = self._ranges()
-        reference = self._regret_reference(ref_point)
-        e, r = (self.evaluations, reference) if ranges is None else (sel.rescale(self.evaluations, ranges),
-                                                                      sel.rescale(reference, ranges))
-        if cfg.uncertainty_mode == "episodes":
-            unc = sel.episode_uncertainty(self.episode_returns if ranges is None else sel.rescale(self.episode_returns, ranges))
-        else:
-            unc = sel.uncertainty(e)
-        scores = sel.selection_scores(e, r, self.budget_used, T, cfg.exploration_scale, unc)
-        return {"scores": scores, "selected": sel.select_policies(scores, cfg.update_strategy, cfg.num_updates),
-                "regret": sel.regret(e, r), "uncertainty": unc,
-                "alpha": sel.exploration_weight(self.budget_used, T, cfg.exploration_scale)}
+        s = self.pipeline.select(self.view(ref_point), self.config)
+        return {"scores": s.scores, "selected": s.selected, "regret": s.regret, "uncertainty": s.uncertainty,
+                "alpha": s.alpha}
 
     def gap_target(self, ranges: Optional[tuple] = None) -> Optional[tuple]:
-        """(weight, gap end points) of the front's largest gap on the selection scale; None without a gap.
-
-        Two objectives: the weight normal to the largest gap between neighbouring archive points
-        (:func:`emos_plugin.weights.gap_weight`), on ``ranges`` (default: those of the population and
-        archive, :meth:`_stack_ranges`). More: the candidate weight farthest from every member's weight
-        (:func:`emos_plugin.weights.least_covered_weight`), end points None.
-        Under the learner's ``scalarization="raw"`` the gap's normal is handed over as a weight on raw
-        returns (:func:`emos_plugin.learner.raw_from_scaled`).
-        """
-        front = np.asarray(self.archive.evaluations, dtype=np.float64)
-        if self.reward_dim != 2:
-            members = np.stack([a.np_weights for a in self.agents])
-            return least_covered_weight(candidate_weights(self.delta_weight, self.reward_dim), members), None
-        if len(front) < 2:
-            return None
-        ranges = ranges if ranges is not None else self._stack_ranges()
-        found = gap_weight(sel.rescale(front, ranges))
-        if found is None:
-            return None
-        w, (i, j) = found
-        if self.learner.scalarization == "raw":
-            w = raw_from_scaled(w, ranges[1])
-        return w, (front[i], front[j])
+        """(weight, gap end points) of the front's largest gap (:func:`emos_plugin.pipeline.gap_target`)."""
+        return gap_target(self.view(), ranges)
 
     def compute_fitness(self, total_timesteps: int) -> np.ndarray:
-        """Novelty, novelty weight and fitness of every member (4.3); updates ``fitness_values``.
-
-        With ``fitness_mode="hv-contribution"`` ``fitness_values`` are the members' ranks (0 = weakest)
-        by hypervolume contribution (``hv_contributions``), ties broken by 4.3's fitness.
-
-        With ``fitness_scale="range"`` returns and novelty are taken on the selection's common
-        scale (each objective over its range in the archive and population), else on raw returns.
-        """
-        cfg = self.config
-        ranges = self._stack_ranges() if cfg.fitness_scale == "range" else None
-        scale = (lambda x: np.asarray(x, dtype=np.float64)) if ranges is None else (lambda x: sel.rescale(x, ranges))
-        e = scale(self.evaluations)
-        nov = self._novelty(scale)
-        omega = ev.novelty_weight(self.budget_used, total_timesteps, cfg.novelty_scale) if cfg.adaptive_novelty \
-            else cfg.novelty_weight
-        self.novelty_values, self.omega = nov, omega
-        self.fitness_values = ev.fitness(e, nov, omega)
-        # the adaptive mutation rate base / (1 + fitness) keeps the thesis's raw-return fitness
-        self.mutation_fitness = self.fitness_values if ranges is None else \
-            ev.fitness(self.evaluations, self._novelty(lambda x: np.asarray(x, dtype=np.float64)), omega)
-        if cfg.fitness_mode == "hv-contribution":
-            if self.ref_point is None:
-                raise ValueError("fitness_mode='hv-contribution' needs the reference point of train()")
-            self.hv_contributions = ev.hypervolume_contributions(self.evaluations, self.ref_point)
-            self.fitness_values = ev.contribution_ranks(self.hv_contributions, self.fitness_values)
+        """Novelty, novelty weight and fitness of every member (4.3, the configured fitness step); updates
+        ``fitness_values``, ``novelty_values``, ``omega``, ``mutation_fitness`` and ``hv_contributions``."""
+        fit = self.pipeline.fitness(self.view(total_timesteps=total_timesteps), self.config)
+        self.fitness_values, self.novelty_values, self.omega = fit.values, fit.novelty, fit.omega
+        self.mutation_fitness, self.hv_contributions = fit.mutation, fit.hv_contributions
         return self.fitness_values
-
-    def _novelty(self, scale: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
-        """Novelty (4.3) of the members among the ``novelty_neighbours`` pool, every point mapped by ``scale``."""
-        cfg = self.config
-        e = scale(self.evaluations)
-        if cfg.novelty_neighbours == "population":
-            return ev.novelty(e, cfg.novelty_k)
-        pool = list(self.archive.evaluations)
-        if cfg.novelty_neighbours == "both":
-            pool += list(self.evaluations)
-        return ev.novelty(e, cfg.novelty_k, scale(np.array(pool)))
 
     def _mutation_fitness(self) -> np.ndarray:
         """Raw-return fitness of the members for the adaptive mutation rate (``fitness_values`` on raw returns)."""
         f = getattr(self, "mutation_fitness", None)
         return self.fitness_values if f is None or len(f) != len(self.fitness_values) else f
 
-    def _parent_pair(self, parents: np.ndarray, target: Optional[tuple], ranges: Optional[tuple]) -> np.ndarray:
-        """The two parents of a child, the one its parameters (and statistics) mainly come from first
-        (nearest to the gap's middle on ``ranges``, the selection's, when given)."""
-        rng = self.np_random
-        pair = parents[:2] if self.config.num_parents == 2 else rng.choice(parents, size=2, replace=False)
-        if target is not None and target[1] is not None:
-            mid = (np.asarray(target[1][0]) + np.asarray(target[1][1])) / 2.0
-            ranges = ranges or sel.objective_ranges(np.vstack([self.evaluations, *target[1]]))
-            d = np.linalg.norm(sel.rescale(self.evaluations[pair], ranges) - sel.rescale(mid, ranges), axis=1)
-            pair = pair[np.argsort(d, kind="stable")]
-        return np.asarray(pair)
-
     def evolve(self, protected: Optional[List[int]] = None) -> EvolutionStep:
-        """One evolutionary step on ``agents`` and ``fitness_values`` (Algorithm 3).
+        """One evolutionary step on the members and ``fitness_values`` (Algorithm 3; :func:`emos_plugin.pipeline.vary`).
 
-        Parents (= elites) are the ``num_parents`` fittest members and stay bit-identical. Each
-        child is a two-point crossover of a parent pair (probability ``recombination_rate``; with
-        ``crossover_mode="related"`` only for parents of one origin) or a clone of one of them,
-        mutated with the adaptive rate of its parents' mean fitness, and overwrites one of the
-        weakest non-elite members in place (optimizer state reset; normalizer moments and origin of
-        the parent it mainly comes from). With ``child_weight="gap"`` the child takes the weight of
-        the front's largest gap and comes mainly from the parent nearest to it; with "slot" it keeps
-        the replaced member's weight. Members in ``protected`` (the ones just updated, see
-        ``protect_updated``) are not replaced unless fewer than ``num_offspring`` others remain. With
-        ``replacement="dominated"`` only members whose point another member dominates (or repeats) are
-        replaced, at most ``num_offspring`` of them, possibly none.
+        Each child overwrites its slot in place (optimizer reset; normalizer moments and lineage root
+        of the parent it mainly comes from; with ``child_weight="gap"`` the gap's weight). Members in
+        ``protected`` are not replaced unless fewer than ``num_offspring`` others remain.
         """
-        cfg, rng = self.config, self.np_random
-        parents = ev.select_parents(self.fitness_values, cfg.num_parents)
-        exclude = np.union1d(parents, np.asarray(protected if protected is not None else [], dtype=int))
-        if self.pop_size - len(exclude) < cfg.num_offspring:
-            exclude = parents
-        n = cfg.num_offspring
-        if cfg.replacement == "dominated":
-            exclude = np.union1d(exclude, np.flatnonzero(~ev.replaceable(self.evaluations)))
-            n = min(n, self.pop_size - len(exclude))
-        replaced = ev.select_weakest(self.fitness_values, exclude, n) if n > 0 else np.array([], dtype=int)
-        stack = self._stack_ranges()  # the evaluations do not change during the step: one range for all uses
-        ranges = stack if cfg.selection_scale == "range" else None
-        target = self.gap_target(stack) if cfg.child_weight == "gap" else None
+        fit = Fitness(self.fitness_values, getattr(self, "novelty_values", None), getattr(self, "omega", 0.0),
+                      self._mutation_fitness())
+        parents, replaced, children = vary(self.view(), self.pipeline, fit, protected,
+                                           lambda i: self.members[i].parameters(), self.config, self.np_random)
         step = EvolutionStep(parents, replaced, [], [], [], [], [], [])
-        for slot in replaced:
-            pair = self._parent_pair(parents, target, ranges)
-            a, b = (parameters_to_vector(self.agents[i].networks.parameters()) for i in pair)
-            rate_x = cfg.recombination_rate
-            if cfg.crossover_mode == "related" and not ev.related(self.roots, int(pair[0]), int(pair[1])):
-                rate_x = 0.0
-            if target is not None and rate_x == 0.0:
-                child, info = a.detach().clone(), {"crossover": False, "points": None, "clone_of": 0}
-            else:
-                child, info = ev.recombine(a, b, rate_x, rng)
-            # Fitness of the child before it is evaluated: its parents' mean (the thesis's code uses
-            # the fitness of the slot; the child is not yet evaluated there either).
-            rate = ev.mutation_rate(float(np.mean(self._mutation_fitness()[pair])), cfg.base_mutation_rate) \
-                if cfg.adaptive_mutation else cfg.base_mutation_rate
-            child = ev.mutate(child, rate, rng)
-            source = int(pair[0] if info["clone_of"] is None else pair[info["clone_of"]])
-            target_agent = self.agents[slot]
-            ev.write_parameters(child, target_agent.networks.parameters())
-            target_agent.optimizer = th.optim.Adam(target_agent.networks.parameters(), lr=self.learning_rate, eps=1e-5)
-            if cfg.member_normalizers:
-                self.normalizers[slot] = self.normalizers[source].copy()
-            self.roots[slot] = self.roots[source]
-            if target is not None:
-                self._set_weight(target_agent, target[0])
-            step.crossover.append(info["crossover"])
-            step.points.append(info["points"])
-            step.clone_of.append(None if info["clone_of"] is None else int(pair[info["clone_of"]]))
-            step.mutation_rates.append(float(rate))
-            step.parent_pairs.append([int(p) for p in pair])
-            step.weights.append(target_agent.np_weights.tolist())
+        for child in children:
+            member = self.members[child.slot]
+            member.clone_from(self.members[child.source], child.params)
+            if child.weight is not None:
+                member.set_weight(child.weight)
+            step.crossover.append(child.crossover)
+            step.points.append(child.points)
+            step.clone_of.append(child.clone_of)
+            step.mutation_rates.append(child.rate)
+            step.parent_pairs.append(child.pair)
+            step.weights.append(member.weight.tolist())
         return step
 
     # ----------------------------------------------------------------- training
@@ -592,10 +475,11 @@ class EMOS(PGMORL):
         With ``fresh_starts`` the envs reset from a seed derived from (seed, iteration count); the
         learning rate anneals (``anneal_lr``) over the run's iterations, total_timesteps // batch.
         """
-        agent, cfg = self.agents[i], self.config
+        member, cfg = self.members[i], self.config
+        agent = member.learner
         agent.global_step = self.global_step
-        if cfg.member_normalizers:
-            self.normalizers[i].apply(self.env)
+        if not member.shared:
+            member.normalizer.apply(self.env)
         if cfg.fresh_starts:
             agent.seed = None if self.seed is None else derived_seed(self.seed, _TRAIN_SEEDS, self.train_iterations)
         self.train_iterations += 1
@@ -605,8 +489,8 @@ class EMOS(PGMORL):
         with contextlib.redirect_stdout(io.StringIO()):  # MOPPO.train prints its SPS
             agent.train(self.start_time, self.train_iterations, max_iterations)
         self.timings["train"] += time.perf_counter() - t0
-        if cfg.member_normalizers:
-            self.normalizers[i] = NormalizerState.capture(self.env)
+        if not member.shared:
+            member.normalizer = NormalizerState.capture(self.env)
         taken = self.env_steps() - before
         self.global_step += taken
         if self._bar is not None:
@@ -625,24 +509,15 @@ class EMOS(PGMORL):
             return
         base, n = self.train_iterations, len(members)
         max_iterations = max(1, self.total_timesteps // (self.steps_per_iteration * self.num_envs))
-        tasks = []
-        for p, i in enumerate(members):
-            agent = self.agents[i]
-            tasks.append(TrainTask(i, agent.networks.state_dict(), agent.optimizer.state_dict(),
-                                   np.asarray(agent.np_weights, dtype=np.float32), self.normalizers[i].to_list(),
-                                   [base + r * n + p for r in range(iterations)], max_iterations, self.global_step,
-                                   self.start_time))
+        tasks = [self.members[i].train_task([base + r * n + p for r in range(iterations)], max_iterations,
+                                            self.global_step, self.start_time) for p, i in enumerate(members)]
         self.train_iterations += iterations * n
         t0 = time.perf_counter()
         results = self._pool.map("train", tasks)
         self.timings["train"] += time.perf_counter() - t0
         for res in results:
-            agent = self.agents[res.member]
-            agent.networks.load_state_dict(res.network)
-            agent.optimizer.load_state_dict(res.optimizer)
-            self.normalizers[res.member] = NormalizerState.from_list(res.normalizer)
             self.global_step += res.steps
-            agent.global_step = self.global_step
+            self.members[res.member].take_result(res, self.global_step)
             if self.log and res.logs:
                 import wandb
 
@@ -650,7 +525,7 @@ class EMOS(PGMORL):
                     wandb.log(row)
             if self._bar is not None:
                 self._bar.update(res.steps)
-        self.normalizers[members[-1]].apply(self.env)  # as after the last member's update in this process
+        self.members[members[-1]].normalizer.apply(self.env)  # as after the last member's update in this process
 
     def _worker_spec(self) -> WorkerSpec:
         return WorkerSpec(self.env_id, self.seed, self.train_gamma, getattr(self, "experiment_name", "EMOS"),
@@ -785,45 +660,37 @@ class EMOS(PGMORL):
             self.close_wandb()
 
     def run_generation(self, ref_point: np.ndarray, known_pareto_front=None) -> dict:
-        """One generation: select (4.2), update by MOPPO, evaluate, fitness and evolve (4.3), evaluate children.
+        """One generation (Algorithm 1's loop body): select (4.2), choose weights, update by MOPPO, evaluate,
+        fitness (4.3), then the evolutionary step (:meth:`_evolution_phase`, Algorithm 3).
 
-        With ``base_iterations`` every member first trains that many iterations on its own weight,
-        then the selected members their ``evolutionary_iterations``; selection uses the evaluations
-        the generation started from.
-
-        Without ``evolution`` (the independent control) the generation ends after the evaluation.
-        Budget: at most ``total_timesteps`` (:attr:`budget_used`: training steps, with
-        ``budget_counts_evaluations`` also evaluation steps); the iterations of a generation and the
-        children's fine-tuning are cut to what is left.
+        The steps are :attr:`pipeline`'s (:mod:`emos_plugin.pipeline`). With ``base_iterations`` every member
+        first trains that many iterations on its own weight; selection uses the evaluations the generation
+        started from. Without ``evolution`` (the independent control) the generation ends after the fitness.
+        Budget: at most ``total_timesteps`` (:attr:`budget_used`); iterations are cut to what is left.
         """
-        cfg, T = self.config, self.total_timesteps
+        cfg, T, steps = self.config, self.total_timesteps, self.pipeline
         batch = self.steps_per_iteration * self.num_envs
         self.generation += 1
-        choice = self.selection(ref_point)
-        selected = choice["selected"]
-        if cfg.weight_strategy == "random":
-            pool = candidate_weights(self.delta_weight, self.reward_dim)
-            for i in selected:
-                self._set_weight(self.agents[i], pool[self.np_random.integers(len(pool))])
-        elif cfg.weight_strategy == "gap":
-            target = self.gap_target()
-            if target is not None:
-                for i in selected:
-                    self._set_weight(self.agents[i], target[0])
-        base = int(min(cfg.base_iterations, (T - self.budget_used) // (batch * self.pop_size)))
-        self._train_round(list(range(self.pop_size)), base)
-        remaining = (T - self.budget_used) // (batch * len(selected))
-        iterations = int(min(self.evolutionary_iterations, remaining))
-        self._train_round(selected.tolist(), iterations)
+        view = self.view(ref_point)
+        choice = steps.select(view, cfg)  # Algorithm 2: the members of lowest S
+        selected = choice.selected
+        for i, w in zip(selected, steps.weights(view, selected, self.np_random)):
+            if w is not None:
+                self.members[i].set_weight(w)
+        base = iterations_within(cfg.base_iterations, T - self.budget_used, batch, self.pop_size)
+        self._train_round(list(range(self.pop_size)), base)  # base training of every member (0: Algorithm 1)
+        iterations = iterations_within(self.evolutionary_iterations, T - self.budget_used, batch, len(selected))
+        self._train_round(selected.tolist(), iterations)  # MOPPO updates of the selected members
+        # shared statistics moved for every member: all are re-evaluated
         self.evaluate_members(None if not cfg.member_normalizers or base > 0 else selected.tolist())
         self.compute_fitness(T)
         first = int(selected[0])
         extra = {
-            "selected": first, "selected_all": selected.tolist(), "scores": choice["scores"].tolist(),
-            "selected_weight": self.agents[first].np_weights.tolist(),
-            "regret": float(choice["regret"][first]), "uncertainty": float(choice["uncertainty"][first]),
+            "selected": first, "selected_all": selected.tolist(), "scores": choice.scores.tolist(),
+            "selected_weight": self.members[first].weight.tolist(),
+            "regret": float(choice.regret[first]), "uncertainty": float(choice.uncertainty[first]),
             "base_iterations": base, "iterations": iterations,
-            "alpha": choice["alpha"], "beta": 1.0 - choice["alpha"], "omega": self.omega,
+            "alpha": choice.alpha, "beta": 1.0 - choice.alpha, "omega": self.omega,
             "novelty": float(self.novelty_values[first]), "fitness_max": float(self.fitness_values.max()),
             "fitness_min": float(self.fitness_values.min()), "generation": self.generation,
         }
@@ -838,13 +705,13 @@ class EMOS(PGMORL):
         return extra
 
     def _evolution_phase(self, selected: np.ndarray, batch: int) -> dict:
-        """Evolve, fine-tune the children (``child_finetune_iterations``), evaluate them, record each against its parents."""
-        cfg = self.config
+        """Algorithm 3: evolve, fine-tune the children (``child_finetune_iterations``), evaluate them, accept or
+        restore each (the acceptance step), record each against its parents."""
+        cfg, accept = self.config, self.pipeline.acceptance
         parent_evals = self.evaluations.copy()
-        judged = cfg.child_acceptance == "hypervolume"
-        if judged and self.ref_point is None:
-            raise ValueError("child_acceptance='hypervolume' needs the reference point of train()")
-        saved = [self._member_state(i) for i in range(self.pop_size)] if judged else None
+        if accept is not None and self.ref_point is None:
+            raise ValueError(f"child_acceptance={cfg.child_acceptance!r} needs the reference point of train()")
+        saved = [m.snapshot() for m in self.members] if accept is not None else None
         t0 = time.perf_counter()
         step = self.evolve(selected.tolist() if cfg.protect_updated else None)
         self.timings["evolve"] += time.perf_counter() - t0
@@ -852,7 +719,8 @@ class EMOS(PGMORL):
         if not children:  # replacement="dominated" and every member on the population's front: no child
             return {"replaced": -1, "parents": step.parents.tolist(),
                     "children_dominated_share": self.children_dominated_share()}
-        finetune = int(min(cfg.child_finetune_iterations, (self.total_timesteps - self.budget_used) // batch // len(children)))
+        finetune = iterations_within(cfg.child_finetune_iterations, self.total_timesteps - self.budget_used, batch,
+                                     len(children))
         self._train_round(children, finetune)
         # shared normalizers: the fine-tune moved every member's statistics, so every member is re-evaluated
         self.evaluate_members(children if cfg.member_normalizers or finetune == 0 else None)
@@ -862,12 +730,12 @@ class EMOS(PGMORL):
             child_eval = self.evaluations[slot].copy()
             dom = ev.dominated_by(child_eval, parent_evals[pair])
             keep = True
-            if judged:
+            if accept is not None:
                 before = self.evaluations.copy()
                 before[slot] = saved[slot]["evaluation"]
-                keep = ev.keeps_hypervolume(before, self.evaluations, self.ref_point)
+                keep = accept(before, self.evaluations, self.ref_point)
                 if not keep:
-                    self._restore_member(slot, saved[slot])
+                    self.members[slot].restore(saved[slot])
                     restored.append(slot)
             dominated.append(dom)
             accepted.append(keep)
@@ -883,26 +751,6 @@ class EMOS(PGMORL):
                 "replaced": int(step.replaced[0]), "parents": step.parents.tolist(),
                 "child_dominated": int(dominated[0]), "child_accepted": int(accepted[0]),
                 "child_weight": step.weights[0], "children_dominated_share": self.children_dominated_share()}
-
-    def _member_state(self, i: int) -> dict:
-        """What makes member ``i`` (parameters, optimizer, weight, normalizer moments, origin, evaluation)."""
-        agent = self.agents[i]
-        return {"params": parameters_to_vector(agent.networks.parameters()).detach().clone(),
-                "optimizer": agent.optimizer, "weight": agent.np_weights.copy(), "normalizer": self.member_normalizer(i).copy(),
-                "root": int(self.roots[i]), "evaluation": self.evaluations[i].copy(),
-                "episodes": self.episode_returns[i].copy(), "eval_seed": int(self.eval_seeds[i])}
-
-    def _restore_member(self, i: int, state: dict) -> None:
-        """Put member ``i`` back to ``state`` of :meth:`_member_state` (a rejected child's slot)."""
-        agent = self.agents[i]
-        ev.write_parameters(state["params"], agent.networks.parameters())
-        agent.optimizer = state["optimizer"]
-        self._set_weight(agent, state["weight"])
-        if self.config.member_normalizers:  # shared statistics are the env's, not a member's
-            self._normalizers[i] = state["normalizer"]
-        self.roots[i] = state["root"]
-        self.evaluations[i], self.episode_returns[i] = state["evaluation"], state["episodes"]
-        self.eval_seeds[i] = state["eval_seed"]
 
     def children_accepted_share(self) -> float:
         """Share of all children so far that kept their slot (1 with ``child_acceptance="always"``; nan before any)."""

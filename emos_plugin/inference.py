@@ -218,10 +218,9 @@ class Population:
         _check_member_set(members)
         scale = NormalizerState.capture(agent.env).reward_scale()
         if members == "population":
-            norms = [agent.member_normalizer(i) for i in range(len(agent.agents))]
-            ms = [Member(a.networks, agent.member_obs_stats(i), np.asarray(e, dtype=np.float64),
-                         np.asarray(a.np_weights, dtype=np.float64), f"member {i}", n.reward_scale())
-                  for i, (a, e, n) in enumerate(zip(agent.agents, agent.evaluations, norms))]
+            ms = [Member(m.network, m.obs_stats(), np.asarray(m.evaluation, dtype=np.float64),
+                         np.asarray(m.weight, dtype=np.float64), f"member {i}", m.normalizer.reward_scale())
+                  for i, m in enumerate(agent.members)]
         else:
             ms = [Member(p.network, p.obs_stats, np.asarray(e, dtype=np.float64), np.asarray(p.weights, dtype=np.float64),
                          f"archive {k} (member {p.member}, step {p.global_step})", _optional_array(p.reward_scale))

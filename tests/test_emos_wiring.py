@@ -167,7 +167,7 @@ def test_child_takes_the_gap_weight_and_its_parents_statistics():
     assert all(np.array_equal(x["obs_mean"], y["obs_mean"]) and x["obs_count"] == y["obs_count"] for x, y in zip(a, b))
     # the source is the parent nearest to the middle of the gap, (125, 45): member 3 (100, 40) if it is a parent
     mid = np.array([125.0, 45.0])
-    ranges = agent._ranges()
+    ranges = agent.view().ranges  # the selection scale ("range", the default)
     d = [np.linalg.norm(sel.rescale(agent.evaluations[p], ranges) - sel.rescale(mid, ranges)) for p in step.parent_pairs[0]]
     assert d[0] <= d[1]
 
@@ -176,7 +176,8 @@ def test_related_crossover_only_between_relatives():
     agent = _warmed(seed=4, recombination_rate=1.0, crossover_mode="related", child_weight="slot")
     agent.compute_fitness(agent.total_timesteps)
     assert not agent.evolve().crossover[0]  # unrelated warm-up members: cloned
-    agent.roots[:] = 0
+    for member in agent.members:
+        member.root = 0
     assert agent.evolve().crossover[0]  # relatives: crossed
     thesis = _warmed(seed=4, recombination_rate=1.0, crossover_mode="any", child_weight="slot")
     thesis.compute_fitness(thesis.total_timesteps)
@@ -532,8 +533,8 @@ def test_hv_fitness_generation_logs_the_contributions_it_ranked_by():
 def _phase_with_hand_fitness(agent, slot_evaluation):
     """One evolution phase with member 3 the weakest (fitness 3, 2, 1, 0) and ``slot_evaluation`` its evaluation."""
     agent.fitness_values = np.array([3.0, 2.0, 1.0, 0.0])
-    agent.evaluations[3] = slot_evaluation
-    state = agent._member_state(3)
+    agent.members[3].evaluation = np.asarray(slot_evaluation, dtype=np.float64)
+    state = agent.members[3].snapshot()
     step0 = agent.global_step
     extra = agent._evolution_phase(np.array([0]), agent.num_envs * agent.steps_per_iteration)
     return state, step0, extra

@@ -56,15 +56,34 @@ def test_shared_members_normalizers_are_the_training_envs(saved):
 
 def test_only_own_normalizers_take_writes(saved):
     agent, _ = saved
-    before = agent.member_normalizer(0)
+    member = agent.members[0]
+    before = member.normalizer
     fresh = EMOS("mo-hopper-2d-v4", seed=2, **SMALL).member_normalizer(0)
-    agent.normalizers[0] = fresh
+    assert not np.allclose(fresh.reward_scale(), before.reward_scale())
+    if agent.config.member_normalizers:
+        member.normalizer = fresh
+        try:
+            assert agent.member_normalizer(0) is fresh and agent.normalizers[0] is fresh  # a member's own moments
+        finally:
+            member.normalizer = before
+    else:  # a view of the env: a write is refused, the member keeps the trained statistics
+        with pytest.raises(ValueError, match="shared normalizer statistics"):
+            member.normalizer = fresh
+        np.testing.assert_allclose(agent.member_normalizer(0).reward_scale(), before.reward_scale())
+        np.testing.assert_allclose(agent.normalizers[0].reward_scale(), before.reward_scale())
+
+
+def test_population_arrays_are_read_only_stacks_of_the_members(saved):
+    agent, _ = saved
+    assert np.array_equal(agent.evaluations, np.stack([m.evaluation for m in agent.members]))
+    assert np.array_equal(agent.roots, [m.root for m in agent.members])
+    with pytest.raises(ValueError):  # an in-place write would be lost: refused
+        agent.evaluations[0] = 1.0
+    saved_evals = agent.evaluations.copy()
     try:
-        if agent.config.member_normalizers:
-            assert agent.member_normalizer(0) is fresh  # a member's own moments
-        else:  # a view of the env: the write is dropped, the member keeps the trained statistics
-            np.testing.assert_allclose(agent.member_normalizer(0).reward_scale(), before.reward_scale())
-            np.testing.assert_allclose(agent.normalizers[0].reward_scale(), before.reward_scale())
-            assert not np.allclose(fresh.reward_scale(), before.reward_scale())
+        agent.evaluations = saved_evals + 1.0  # a whole assignment writes every member's row
+        assert np.array_equal(agent.members[1].evaluation, saved_evals[1] + 1.0)
     finally:
-        agent.normalizers[0] = before
+        agent.evaluations = saved_evals
+    with pytest.raises(AttributeError, match="read-only"):
+        agent.agents = []
