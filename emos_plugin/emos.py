@@ -7,38 +7,34 @@ import io
 import logging
 import os
 import time
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any, Callable, List, Optional, Union
 
 import gymnasium as gym
-import mo_gymnasium as mo_gym
 import numpy as np
 import torch as th
-from morl_baselines.common.evaluation import log_all_multi_policy_metrics
-from morl_baselines.common.performance_indicators import sparsity
 from morl_baselines.multi_policy.pgmorl.pgmorl import PGMORL
 from morl_baselines.single_policy.ser.mo_ppo import MOPPO
 from tqdm.auto import tqdm
 
 from emos_plugin import evolution as ev
 from emos_plugin import persistence
-from emos_plugin.config import DEFAULT_GAMMA, EMOSConfig, budget_schedule, preset_config, warmup_steps
-from emos_plugin.evaluation import evaluate_networks
+from emos_plugin.arguments import check_emos_kwargs, check_run, check_schedule
+from emos_plugin.config import DEFAULT_GAMMA, budget_schedule, preset_config, warmup_steps
+from emos_plugin.execution import MemberExecution
 from emos_plugin.learner import LearnerConfig, LearnerNet, build_learner, configure_env, learner_for
 from emos_plugin.learner_protocol import Learner
-from emos_plugin.normalization import NormalizerState, ObservationStats
+from emos_plugin.normalization import NormalizerState
 from emos_plugin.pipeline import Fitness, Pipeline, View, gap_target, iterations_within, vary
 from emos_plugin.population import ArchivedPolicy, Member, stacked
 from emos_plugin.reference import check_ref_point, env_return_bound
-from emos_plugin.seeding import EVAL_SEEDS, SEED_SPACE, TRAIN_SEEDS, derived_seed, learner_generators
+from emos_plugin.run_logging import RunLogging
+from emos_plugin.seeding import learner_generators
 from emos_plugin.weights import warmup_weights
-from emos_plugin.vecenv import EnvStepCounter, counted_steps, make_training_env
-from emos_plugin.workers import WorkerSpec, check_parallel, eval_tasks, make_pool, \
-    merge_evaluations
+from emos_plugin.vecenv import EnvStepCounter, make_training_env
+from emos_plugin.workers import check_parallel, make_pool
 
 logger = logging.getLogger(__name__)
-SUPPORTED_REWARD_DIMS = (2, 3)
-_SEED_SPACE, _TRAIN_SEEDS, _EVAL_SEEDS = SEED_SPACE, TRAIN_SEEDS, EVAL_SEEDS
 
 
 @dataclass
@@ -55,7 +51,7 @@ class EvolutionStep:
     weights: list
 
 
-class EMOS(PGMORL):
+class EMOS(MemberExecution, RunLogging, PGMORL):
     """Evolutionary Multi-Objective Selector (thesis chapter 4): PGMORL's warm-up, then generations of
     regret/uncertainty selection (4.2) + MOPPO updates + one evolutionary step (4.3).
 
@@ -142,14 +138,11 @@ class EMOS(PGMORL):
             backend: "inline" (this process; the default for workers = 1), "process" (spawned local
                 processes; the default for workers > 1) or "ray" (Ray actors). Parallel backends need
                 ``member_normalizers`` and give the same result for the same seed whatever ``workers`` is
-                (their random streams are drawn per iteration; "inline" keeps one stream per learner for the run).
+                (sampled actions are seeded per iteration there; minibatch order, as in process, from each member's own generator).
             address: Ray cluster address for backend "ray" (default: a local Ray instance).
             **emos_kwargs: fields of :class:`EMOSConfig` (pop_size is PGMORL's argument above).
         """
-        known = {f.name for f in fields(EMOSConfig)} - {"pop_size"}
-        unknown = set(emos_kwargs) - known
-        if unknown:
-            raise ValueError(f"unknown EMOS parameter(s) {sorted(unknown)}; allowed: {sorted(known)}")
+        check_emos_kwargs(emos_kwargs)
         self.config = preset_config(preset, pop_size, **emos_kwargs)
         self.preset = preset
         self.backend = check_parallel(workers, backend, address, self.config.member_normalizers)
@@ -158,9 +151,7 @@ class EMOS(PGMORL):
             raise ValueError(f"backend {self.backend!r} trains MOPPO in its workers; a learner of make_learner "
                              "trains in process (workers=1)")
         self._pool = None
-        for name, value in (("warmup_iterations", warmup_iterations), ("evolutionary_iterations", evolutionary_iterations)):
-            if value is not None and (isinstance(value, bool) or int(value) != value or value < 1):
-                raise ValueError(f"{name} must be an integer >= 1 (or None: derived from the budget); got {value!r}")
+        check_schedule(warmup_iterations, evolutionary_iterations)
         self.learner = learner_for(
             env_id, learner, num_envs=num_envs, steps_per_iteration=steps_per_iteration, net_arch=net_arch,
             num_minibatches=num_minibatches, update_epochs=update_epochs, learning_rate=learning_rate,
@@ -169,26 +160,7 @@ class EMOS(PGMORL):
         self._schedule_given = (warmup_iterations, evolutionary_iterations)
         self._eval_gamma = float(gamma)
         lrn = self.learner
-        if not 0.0 < gamma <= 1.0:
-            raise ValueError(f"gamma must lie in (0, 1]; got {gamma!r}")
-        if not 0.0 < delta_weight <= 1.0:
-            raise ValueError(f"delta_weight must lie in (0, 1]; got {delta_weight!r}")
-        if env is not None:
-            raise ValueError("env must be None: EMOS builds its vectorized MOPPO environments from env_id")
-        if wandb_mode not in (None, "online", "offline", "disabled"):
-            raise ValueError(f"wandb_mode must be one of ['online', 'offline', 'disabled']; got {wandb_mode!r}")
-        probe = mo_gym.make(env_id)
-        try:
-            if not isinstance(probe.action_space, gym.spaces.Box):
-                raise ValueError(f"EMOS needs a continuous (Box) action space; {env_id} has {probe.action_space}")
-            reward_dim = probe.unwrapped.reward_space.shape[0]
-        finally:
-            probe.close()
-        if reward_dim not in SUPPORTED_REWARD_DIMS:
-            raise ValueError(f"reward dimension must be one of {list(SUPPORTED_REWARD_DIMS)}; {env_id} has {reward_dim}")
-        origin = np.zeros(reward_dim) if origin is None else np.asarray(origin, dtype=np.float64)
-        if origin.shape != (reward_dim,):
-            raise ValueError(f"origin must have length {reward_dim} (the reward dimension); got shape {origin.shape}")
+        origin = check_run(env_id, origin, gamma, delta_weight, env, wandb_mode)
 
         self._wandb_mode = wandb_mode or os.environ.get("WANDB_MODE", "offline")
         self._wandb_dir, self._wandb_tags = wandb_dir, wandb_tags
@@ -251,29 +223,6 @@ class EMOS(PGMORL):
         self.history: list[dict] = []
         self.timings = {"train": 0.0, "eval": 0.0, "evolve": 0.0}  # wall-clock seconds per phase
 
-    # ----------------------------------------------------------------- configuration & logging
-    def get_config(self) -> dict:
-        """PGMORL's configuration plus EMOS's own (logged to wandb)."""
-        conf = super().get_config()
-        conf["gamma"] = self._eval_gamma
-        conf.update({f"emos_{k}": v for k, v in self.config.to_dict().items()})
-        conf.update({f"learner_{k}": v for k, v in self.learner.to_dict().items()})
-        conf["learner_training_gamma"] = self.learner.training_gamma(self._eval_gamma)
-        conf.update({"emos_workers": self.workers, "emos_backend": self.backend})
-        return conf
-
-    def setup_wandb(self, project_name: str, experiment_name: str, entity: Optional[str] = None,
-                    group: Optional[str] = None, mode: Optional[str] = None) -> None:
-        """wandb run in ``wandb_mode`` (offline by default: no login, no network)."""
-        import wandb
-
-        self.experiment_name = experiment_name
-        self.full_experiment_name = f"{self.env_id}__{experiment_name}__{self.seed}__{int(time.time())}"
-        wandb.init(project=project_name, entity=entity, config=self.get_config(), name=self.full_experiment_name,
-                   group=group, mode=mode or self._wandb_mode, dir=self._wandb_dir, tags=self._wandb_tags,
-                   reinit="finish_previous")
-        wandb.define_metric("*", step_metric="global_step")
-
     @staticmethod
     def _set_weight(agent: MOPPO, weight: np.ndarray) -> None:
         """Give a learner ``weight`` (as :meth:`Member.set_weight`)."""
@@ -324,68 +273,6 @@ class EMOS(PGMORL):
         unless ``log=True``.
         """
         return persistence.load_checkpoint(path, cls, allow_unsealed, **overrides)
-
-    # ----------------------------------------------------------------- evaluation
-    @property
-    def normalizers(self) -> List[NormalizerState]:
-        """Each member's normalizer moments (:attr:`Member.normalizer`): with ``member_normalizers`` its own,
-        else a copy of the population's shared statistics as they are now (never stale)."""
-        return [m.normalizer for m in self.members]
-
-    def member_normalizer(self, i: int) -> NormalizerState:
-        """Normalizer moments member ``i`` trains with: its own, or the population's shared ones (the training env's)."""
-        return self.members[i].normalizer
-
-    def member_obs_stats(self, i: int) -> ObservationStats:
-        """Frozen observation statistics member ``i`` is evaluated with (its own training statistics)."""
-        return self.members[i].obs_stats()
-
-    def obs_stats(self) -> ObservationStats:
-        """Frozen copy of the observation statistics currently in the training env (the shared ones without
-        ``member_normalizers``; with it, those of the member trained last)."""
-        return self.learner.obs_stats(NormalizerState.capture(self.env))
-
-    @property
-    def budget_used(self) -> int:
-        """Env steps charged to ``total_timesteps``: training steps, plus the evaluation steps when
-        ``budget_counts_evaluations``."""
-        return int(self.global_step) + (int(self.eval_steps) if self.config.budget_counts_evaluations else 0)
-
-    def _next_eval_seed(self) -> int:
-        self.evaluations_done += 1
-        if self.seed is None:
-            return int(_EVAL_SEEDS + self.np_random.integers(_SEED_SPACE))
-        return derived_seed(self.seed, _EVAL_SEEDS, self.evaluations_done)
-
-    def evaluate_members(self, members: Optional[List[int]] = None) -> np.ndarray:
-        """Evaluate members (all by default), each with its own frozen training statistics; updates ``evaluations``.
-
-        All members of one call share the evaluation seed (the same start states); evaluation steps are
-        counted in ``eval_steps``. Every evaluated member is offered to the Pareto ``archive``.
-        """
-        members = list(range(len(self.members))) if members is None else list(members)
-        t0 = time.perf_counter()
-        norms = [self.members[i].normalizer for i in members]
-        stats = [self.learner.obs_stats(n) for n in norms]
-        seed = self._next_eval_seed()
-        E, det = self.config.num_eval_episodes, self.config.deterministic_eval
-        if self._pool is None:
-            returns, lengths = evaluate_networks([self.members[i].network for i in members], self.env_id, stats, E,
-                                                 self.gamma, seed, det, return_lengths=True, members=members,
-                                                 horizon=self.config.eval_horizon)
-        else:
-            parts = eval_tasks([self.members[i].network.state_dict() for i in members], stats, E, self.workers,
-                               self.gamma, seed, det, members, self.config.eval_horizon)
-            returns, lengths = merge_evaluations(parts, self._pool.map("evaluate", [t for _, t in parts]),
-                                                 len(members), E, self.reward_dim)
-        self.eval_steps += int(lengths.sum())
-        for row, i in enumerate(members):
-            member = self.members[i]
-            member.record_evaluation(returns[row], seed)
-            policy = member.policy(stats[row], norms[row], self.global_step, self.gamma, self.action_space)
-            self.archive.add(policy, member.evaluation.copy())
-        self.timings["eval"] += time.perf_counter() - t0
-        return self.evaluations[members]
 
     # ----------------------------------------------------------------- the steps of a generation (pipeline)
     @property
@@ -468,87 +355,6 @@ class EMOS(PGMORL):
         :func:`emos_plugin.config.budget_schedule`'s."""
         return budget_schedule(total_timesteps, self.pop_size, self.num_envs * self.steps_per_iteration,
                                *self._schedule_given)
-
-    def _train_agent(self, i: int) -> None:
-        """One MOPPO iteration of member ``i`` with its own normalizer moments (swapped in and out of the env).
-
-        With ``fresh_starts`` the envs reset from a seed derived from (seed, iteration count); the
-        learning rate anneals (``anneal_lr``) over the run's iterations, total_timesteps // batch.
-        """
-        member, cfg = self.members[i], self.config
-        agent = member.learner
-        agent.global_step = self.global_step
-        if not member.shared:
-            member.normalizer.apply(self.env)
-        if cfg.fresh_starts:
-            agent.seed = None if self.seed is None else derived_seed(self.seed, _TRAIN_SEEDS, self.train_iterations)
-        self.train_iterations += 1
-        max_iterations = max(1, self.total_timesteps // (self.steps_per_iteration * self.num_envs))
-        before = self.env_steps()
-        t0 = time.perf_counter()
-        with contextlib.redirect_stdout(io.StringIO()):  # MOPPO.train prints its SPS
-            agent.train(self.start_time, self.train_iterations, max_iterations)
-        self.timings["train"] += time.perf_counter() - t0
-        if not member.shared:
-            member.normalizer = NormalizerState.capture(self.env)
-        taken = self.env_steps() - before
-        self.global_step += taken
-        if self._bar is not None:
-            self._bar.update(taken)
-
-    def _train_round(self, members: List[int], iterations: int) -> None:
-        """``iterations`` MOPPO iterations of each of ``members``, interleaved member by member (Algorithm 1);
-        with a worker pool each member's iterations are one task and the members train side by side."""
-        members = [int(i) for i in members]
-        if iterations <= 0 or not members:
-            return
-        if self._pool is None:
-            for _ in range(iterations):
-                for i in members:
-                    self._train_agent(i)
-            return
-        base, n = self.train_iterations, len(members)
-        max_iterations = max(1, self.total_timesteps // (self.steps_per_iteration * self.num_envs))
-        tasks = [self.members[i].train_task([base + r * n + p for r in range(iterations)], max_iterations,
-                                            self.global_step, self.start_time) for p, i in enumerate(members)]
-        self.train_iterations += iterations * n
-        t0 = time.perf_counter()
-        results = self._pool.map("train", tasks)
-        self.timings["train"] += time.perf_counter() - t0
-        for res in results:
-            self.global_step += res.steps
-            self.members[res.member].take_result(res, self.global_step)
-            if self.log and res.logs:
-                import wandb
-
-                for row in res.logs:
-                    wandb.log(row)
-            if self._bar is not None:
-                self._bar.update(res.steps)
-        self.members[members[-1]].normalizer.apply(self.env)  # as after the last member's update in this process
-
-    def _worker_spec(self) -> WorkerSpec:
-        return WorkerSpec(self.env_id, self.seed, self.train_gamma, getattr(self, "experiment_name", "EMOS"),
-                          self.config.fresh_starts, bool(self.log), self.learner.to_dict(),
-                          self.config.env_stack)
-
-    def env_steps(self) -> int:
-        """Real environment steps taken by the training sub-environments of this process since construction."""
-        return counted_steps(self.env)
-
-    def _log_metrics(self, ref_point: np.ndarray, known_pareto_front, extra: dict) -> None:
-        front = list(self.archive.evaluations)
-        record = {"global_step": self.global_step, "eval_steps": self.eval_steps, "generation": self.generation,
-                  "front": np.array(front).tolist(), "evaluations": self.evaluations.tolist(), **extra}
-        self.history.append(record)
-        if not self.log:
-            return
-        import wandb
-
-        log_all_multi_policy_metrics(front, ref_point, self.reward_dim, self.global_step,
-                                     self.num_eval_weights_for_eval, known_pareto_front)
-        wandb.log({"eval/sparsity": sparsity(front), "eval/steps": self.eval_steps, "global_step": self.global_step,
-                   **{f"emos/{k}": v for k, v in extra.items() if np.isscalar(v)}})
 
     def check_train_args(self, total_timesteps: int, ref_point: np.ndarray) -> np.ndarray:
         """Validate :meth:`train`'s arguments; returns ``ref_point`` as an array.

@@ -178,18 +178,18 @@ def gap_target(view: View, ranges: Optional[tuple] = None) -> Optional[tuple]:
 
 
 def keep_weights(view: View, selected: np.ndarray, rng: np.random.Generator) -> list:
-    """Every updated member keeps its own weight (no change)."""
+    """Every updated member keeps its own weight (Algorithm 1's update on the member's weight)."""
     return [None] * len(selected)
 
 
 def random_weights(view: View, selected: np.ndarray, rng: np.random.Generator) -> list:
-    """A random candidate of ``generate_weights(delta_weight / 2)`` per updated member (the thesis's code)."""
+    """A random candidate of ``generate_weights(delta_weight / 2)`` per updated member (4.2, the thesis's code)."""
     pool = candidate_weights(view.delta_weight, view.reward_dim)
     return [pool[rng.integers(len(pool))] for _ in selected]
 
 
 def gap_weights(view: View, selected: np.ndarray, rng: np.random.Generator) -> list:
-    """The weight of the front's largest gap for every updated member (:func:`gap_target`)."""
+    """The weight of the front's largest gap for every updated member (:func:`gap_target`; beyond 4.2)."""
     target = gap_target(view)
     return [None if target is None else target[0] for _ in selected]
 
@@ -231,7 +231,7 @@ def hv_contribution_fitness(view: View, cfg: EMOSConfig) -> Fitness:
 
 # --------------------------------------------------------------------------- vary (Algorithm 3)
 def replacement_exclusions(view: View, parents: np.ndarray, protected: Optional[list], cfg: EMOSConfig) -> np.ndarray:
-    """Members no child may replace: the parents (elites) and, while enough others remain, ``protected``."""
+    """Members no child may replace (Algorithm 3): the parents (elites) and, while enough others remain, ``protected``."""
     exclude = np.union1d(parents, np.asarray(protected if protected is not None else [], dtype=int))
     return parents if len(view.evaluations) - len(exclude) < cfg.num_offspring else exclude
 
@@ -262,7 +262,7 @@ def related_parents(view: View, pair: np.ndarray, rate: float) -> float:
 
 
 def slot_weight(view: View, ranges: Optional[tuple]) -> Optional[tuple]:
-    """Children keep the weight of the member they replace (the thesis's code)."""
+    """Children keep the weight of the member they replace (Algorithm 3, the thesis's code)."""
     return None
 
 
@@ -386,5 +386,5 @@ def vary(view: View, pipeline: Pipeline, fitness: Fitness, protected: Optional[l
 
 
 def iterations_within(wanted: int, budget_left: int, batch: int, members: int) -> int:
-    """``wanted`` iterations for each of ``members``, cut to what ``budget_left`` env steps allow (>= 0)."""
+    """``wanted`` iterations for each of ``members``, cut to what ``budget_left`` env steps allow (>= 0; Algorithm 1's budget)."""
     return int(min(wanted, budget_left // (batch * members)))

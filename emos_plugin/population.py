@@ -190,13 +190,15 @@ class Member:
         a = self.learner
         return TrainTask(self.index, a.networks.state_dict(), a.optimizer.state_dict(),
                          np.asarray(a.np_weights, dtype=np.float32), self.normalizer.to_list(), iterations,
-                         max_iterations, global_step, start_time)
+                         max_iterations, global_step, start_time, a.np_random.bit_generator.state)
 
     def take_result(self, result: TrainResult, global_step: int) -> None:
-        """Load a worker's :class:`TrainResult` of this member (network, optimizer, normalizer moments)."""
+        """Load a worker's :class:`TrainResult` of this member (network, optimizer, normalizer moments, generator)."""
         self.learner.networks.load_state_dict(result.network)
         self.learner.optimizer.load_state_dict(result.optimizer)
         self.normalizer = NormalizerState.from_list(result.normalizer)
+        if result.rng_state is not None:
+            self.learner.np_random.bit_generator.state = result.rng_state
         self.learner.global_step = global_step
 
     # ------------------------------------------------------------------ checkpoint entry

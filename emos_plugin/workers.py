@@ -1,11 +1,12 @@
 """Members trained and evaluated side by side: MOPPO iterations and evaluations in worker processes or Ray actors.
 
 A task carries what a member's update needs as tensors and plain values (network and optimizer
-state, weight, normalizer moments, run-wide iteration numbers). A worker owns a vector env built
-as PGMORL builds its own and one MOPPO learner; it loads the task into them, runs the iterations
-and returns the new state. Every random draw of a task is seeded from (run seed, iteration number),
-or for an evaluation from (evaluation seed, member index): a result does not depend on which worker
-ran it, nor on how many workers there are.
+state, weight, normalizer moments, the state of the member's learner generator, run-wide iteration
+numbers). A worker owns a vector env built as PGMORL builds its own and one MOPPO learner; it loads
+the task into them, runs the iterations and returns the new state. The minibatch order comes from
+the member's own generator, carried by the task (as in process); action sampling is seeded from (run
+seed, iteration number), an evaluation's from (evaluation seed, member index): a result does not
+depend on which worker ran it, nor on how many workers there are.
 
 Backends: ``"process"`` (spawned local processes, :class:`ProcessPool`) and ``"ray"`` (Ray actors,
 :class:`RayPool`, on a local Ray instance or a cluster at ``address``). This module imports neither
@@ -33,7 +34,7 @@ import torch as th
 from emos_plugin import lifecycle
 from emos_plugin.evaluation import evaluate_networks
 from emos_plugin.normalization import NormalizerState, ObservationStats
-from emos_plugin.seeding import TRAIN_SEEDS, derived_seed, iteration_seeds
+from emos_plugin.seeding import TRAIN_SEEDS, derived_seed, iteration_seeds, stream_seed
 from emos_plugin.vecenv import EnvStepCounter, counted_steps, make_training_env  # noqa: F401 (re-exported)
 
 logger = logging.getLogger(__name__)
@@ -59,6 +60,7 @@ class TrainTask:
     max_iterations: int
     global_step: int = 0
     start_time: float = 0.0
+    rng_state: Optional[dict] = None  # the member's learner generator (minibatch order); None: derived from (seed, member)
 
 
 @dataclass
@@ -71,6 +73,7 @@ class TrainResult:
     normalizer: list
     steps: int
     logs: list = field(default_factory=list)
+    rng_state: Optional[dict] = None  # the member's learner generator after the task
 
 
 @dataclass
@@ -150,6 +153,11 @@ class MemberWorker:
         agent.optimizer.load_state_dict(task.optimizer)
         agent.change_weights(np.asarray(task.weight, dtype=np.float32))  # nominal weight (ConfiguredMOPPO)
         NormalizerState.from_list(task.normalizer).apply(self.env)
+        # minibatch order: the member's own generator, as in process (seeding.learner_generators)
+        agent.np_random = np.random.default_rng(None if spec.seed is None else stream_seed(spec.seed, "learner",
+                                                                                             task.member))
+        if task.rng_state is not None:
+            agent.np_random.bit_generator.state = task.rng_state
         before = counted_steps(self.env)
         rows: Optional[list] = [] if spec.log else None
         with _captured_wandb(rows), contextlib.redirect_stdout(io.StringIO()):  # MOPPO.train prints its SPS
@@ -159,13 +167,12 @@ class MemberWorker:
                     agent.seed = None
                 else:
                     agent.seed = derived_seed(spec.seed, TRAIN_SEEDS, k) if spec.fresh_starts else spec.seed
-                    torch_seed, numpy_seed = iteration_seeds(spec.seed, k)
-                    th.manual_seed(torch_seed)
-                    agent.np_random = np.random.default_rng(numpy_seed)
+                    th.manual_seed(iteration_seeds(spec.seed, k)[0])  # action sampling: per iteration
                 agent.train(task.start_time, k + 1, task.max_iterations)
         return TrainResult(task.member, {k: v.clone() for k, v in agent.networks.state_dict().items()},
                            _clone_optimizer_state(agent.optimizer.state_dict()),
-                           NormalizerState.capture(self.env).to_list(), counted_steps(self.env) - before, rows or [])
+                           NormalizerState.capture(self.env).to_list(), counted_steps(self.env) - before, rows or [],
+                           agent.np_random.bit_generator.state)
 
     def evaluate(self, task: EvalTask) -> tuple[np.ndarray, np.ndarray]:
         """(returns (P, E, m), lengths (P, E)) of the task's members over its episodes."""

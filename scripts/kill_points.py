@@ -69,12 +69,13 @@ def arm(point: KillPoint, action: Callable[[], None]) -> Callable[[], None]:
     """
     from emos_plugin import emos as emos_module
     from emos_plugin import evolution
+    from emos_plugin import execution
 
     cls = emos_module.EMOS
     state = {"fired": False, "inside": None, "evolving": False}
     originals = {"_train_round": cls._train_round, "_train_agent": cls._train_agent, "evolve": cls.evolve,
                  "evaluate_members": cls.evaluate_members, "_evolution_phase": cls._evolution_phase}
-    module_originals = {"make_pool": emos_module.make_pool, "evaluate_networks": emos_module.evaluate_networks,
+    module_originals = {"make_pool": emos_module.make_pool, "evaluate_networks": execution.evaluate_networks,
                         "mutate": evolution.mutate}
 
     def fire() -> None:
@@ -153,13 +154,13 @@ def arm(point: KillPoint, action: Callable[[], None]) -> Callable[[], None]:
                "evaluate_members": evaluate_members, "_evolution_phase": _evolution_phase}
     for name, fn in patched.items():
         setattr(cls, name, fn)
-    emos_module.make_pool, emos_module.evaluate_networks, evolution.mutate = make_pool, evaluate_networks, mutate
+    emos_module.make_pool, execution.evaluate_networks, evolution.mutate = make_pool, evaluate_networks, mutate
 
     def disarm() -> None:
         for name, fn in originals.items():
             setattr(cls, name, fn)
         emos_module.make_pool = module_originals["make_pool"]
-        emos_module.evaluate_networks = module_originals["evaluate_networks"]
+        execution.evaluate_networks = module_originals["evaluate_networks"]
         evolution.mutate = module_originals["mutate"]
     return disarm
 

@@ -247,7 +247,7 @@ def test_iterations_start_from_fresh_states():
 
 
 def test_train_and_evaluation_seeds_are_disjoint():
-    from emos_plugin.emos import _EVAL_SEEDS, _TRAIN_SEEDS, derived_seed
+    from emos_plugin.seeding import EVAL_SEEDS as _EVAL_SEEDS, TRAIN_SEEDS as _TRAIN_SEEDS, derived_seed
 
     train = {derived_seed(0, _TRAIN_SEEDS, k) for k in range(200)}
     evals = {derived_seed(0, _EVAL_SEEDS, k) for k in range(200)}

@@ -119,6 +119,23 @@ def test_a_task_gives_the_same_state_in_this_process_and_in_a_worker_process(tin
 
 
 @pytest.mark.slow
+def test_workers_shuffle_minibatches_with_the_members_own_generators(tiny_kwargs):
+    # one seeding regime for the minibatch order: each member's learner generator, carried by its task to the
+    # worker and back, advances exactly as in process (and is checkpointed with the member)
+    runs = []
+    for workers in (1, 2):
+        agent = _tiny(tiny_kwargs, workers=workers)
+        agent.train(agent.warmup_steps_needed(), ref_point=REF)
+        runs.append(agent)
+    inline, pooled = runs
+    assert inline.backend == "inline" and pooled.backend == "process"
+    fresh = _tiny(tiny_kwargs)
+    for here, there, start in zip(inline.agents, pooled.agents, fresh.agents):
+        assert here.np_random.bit_generator.state == there.np_random.bit_generator.state
+        assert here.np_random.bit_generator.state != start.np_random.bit_generator.state  # it was drawn from
+
+
+@pytest.mark.slow
 def test_same_seed_gives_the_same_run_with_one_or_two_worker_processes(tiny_kwargs):
     kw = dict(num_updates=2)
     one = _tiny(tiny_kwargs, backend="process", workers=1, **kw)
