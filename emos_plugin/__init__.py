@@ -11,10 +11,11 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from emos_plugin.config import EMOSConfig
-    from emos_plugin.emos import EMOS, ArchivedPolicy, EvolutionStep
+    from emos_plugin.emos import EMOS, ArchivedPolicy
+    from emos_plugin.generation import EvolutionStep
     from emos_plugin.learner import LearnerConfig
 
-_HOME = {"EMOS": "emos_plugin.emos", "ArchivedPolicy": "emos_plugin.emos", "EvolutionStep": "emos_plugin.emos",
+_HOME = {"EMOS": "emos_plugin.emos", "ArchivedPolicy": "emos_plugin.emos", "EvolutionStep": "emos_plugin.generation",
          "EMOSConfig": "emos_plugin.config", "LearnerConfig": "emos_plugin.learner"}
 __all__ = ["EMOS", "EMOSConfig", "LearnerConfig", "ArchivedPolicy", "EvolutionStep"]
 __version__ = "0.1.0"

@@ -47,7 +47,7 @@ _VERSIONED = ("emos-plugin", "morl-baselines", "mo-gymnasium", "gymnasium", "tor
 SEAL_KEY = "seal"
 SEAL_VERSION = 1  # schema of the seal (digest) around the payload; the payload's own is FORMAT_VERSION
 # Entries not compared with the reference structure: informational, or filled with defaults by torch.
-# init_args is checked by _check_fits (sizes) and the constructor (values); older files hold PGMORL's arguments.
+# init_args is checked by persistence.check_fits (sizes) and the constructor (values); older files hold PGMORL's arguments.
 _UNCHECKED = ("versions", "timings", "members[*].optimizer.param_groups", "init_args.*")
 
 

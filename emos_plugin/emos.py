@@ -7,7 +7,6 @@ import io
 import logging
 import os
 import time
-from dataclasses import dataclass
 from typing import Any, Callable, List, Optional, Union
 
 import gymnasium as gym
@@ -17,18 +16,18 @@ from morl_baselines.multi_policy.pgmorl.pgmorl import PGMORL
 from morl_baselines.single_policy.ser.mo_ppo import MOPPO
 from tqdm.auto import tqdm
 
-from emos_plugin import evolution as ev
 from emos_plugin import persistence
 from emos_plugin.arguments import check_emos_kwargs, check_run, check_schedule
 from emos_plugin.config import DEFAULT_GAMMA, budget_schedule, preset_config, warmup_steps
 from emos_plugin.execution import MemberExecution
+from emos_plugin.generation import EvolutionStep, Generation  # noqa: F401 (EvolutionStep re-exported)
 from emos_plugin.learner import LearnerConfig, LearnerNet, build_learner, configure_env, learner_for
 from emos_plugin.learner_protocol import Learner
 from emos_plugin.normalization import NormalizerState
-from emos_plugin.pipeline import Fitness, Pipeline, View, gap_target, iterations_within, vary
 from emos_plugin.population import ArchivedPolicy, Member, stacked
 from emos_plugin.reference import check_ref_point, env_return_bound
 from emos_plugin.run_logging import RunLogging
+from emos_plugin.run_state import RunState
 from emos_plugin.seeding import learner_generators
 from emos_plugin.weights import warmup_weights
 from emos_plugin.vecenv import EnvStepCounter, make_training_env
@@ -37,21 +36,7 @@ from emos_plugin.workers import check_parallel, make_pool
 logger = logging.getLogger(__name__)
 
 
-@dataclass
-class EvolutionStep:
-    """What one call of :meth:`EMOS.evolve` did (thesis Algorithm 3)."""
-
-    parents: np.ndarray
-    replaced: np.ndarray
-    crossover: list
-    points: list
-    clone_of: list
-    mutation_rates: list
-    parent_pairs: list
-    weights: list
-
-
-class EMOS(MemberExecution, RunLogging, PGMORL):
+class EMOS(Generation, MemberExecution, RunLogging, RunState, PGMORL):
     """Evolutionary Multi-Objective Selector (thesis chapter 4): PGMORL's warm-up, then generations of
     regret/uncertainty selection (4.2) + MOPPO updates + one evolutionary step (4.3).
 
@@ -61,6 +46,12 @@ class EMOS(MemberExecution, RunLogging, PGMORL):
     After :meth:`train`, ``archive`` (a ``ParetoArchive`` of :class:`ArchivedPolicy`) and ``agents``
     (the MOPPO population) hold the result; ``evaluations`` (P, m) and ``fitness_values`` (P,) the
     population's last evaluation and fitness.
+
+    This module builds the run and drives it (:meth:`train`, Algorithm 1); its parts are the members
+    (:mod:`emos_plugin.population`), one generation (:class:`~emos_plugin.generation.Generation` over the
+    steps of :mod:`emos_plugin.pipeline`), training and evaluation (:class:`~emos_plugin.execution.MemberExecution`),
+    logging (:class:`~emos_plugin.run_logging.RunLogging`) and the checkpoint payload
+    (:class:`~emos_plugin.run_state.RunState`).
     """
 
     def __init__(
@@ -261,7 +252,7 @@ class EMOS(MemberExecution, RunLogging, PGMORL):
 
         The file holds only tensors and plain values; see :mod:`emos_plugin.persistence`.
         """
-        return persistence.save_checkpoint(self, path)
+        return persistence.save_checkpoint(self.state_dict(), path)
 
     @classmethod
     def load(cls, path: Union[str, os.PathLike], allow_unsealed: bool = False, **overrides: Any) -> "EMOS":
@@ -273,71 +264,6 @@ class EMOS(MemberExecution, RunLogging, PGMORL):
         unless ``log=True``.
         """
         return persistence.load_checkpoint(path, cls, allow_unsealed, **overrides)
-
-    # ----------------------------------------------------------------- the steps of a generation (pipeline)
-    @property
-    def pipeline(self) -> Pipeline:
-        """The generation's steps chosen by :attr:`config` (:class:`emos_plugin.pipeline.Pipeline`, rebuilt when it changes)."""
-        if getattr(self, "_pipeline_of", None) is not self.config:
-            self._pipeline, self._pipeline_of = Pipeline.from_config(self.config), self.config
-        return self._pipeline
-
-    def view(self, ref_point: Optional[np.ndarray] = None, total_timesteps: Optional[int] = None) -> View:
-        """The population as the plain arrays a generation's steps read (:class:`emos_plugin.pipeline.View`)."""
-        return View(self.evaluations, self.episode_returns,
-                    np.asarray(self.archive.evaluations, dtype=np.float64).reshape(-1, self.reward_dim),
-                    np.stack([m.weight for m in self.members]), self.roots, self.budget_used,
-                    getattr(self, "total_timesteps", 0) if total_timesteps is None else int(total_timesteps),
-                    self.ref_point if ref_point is None else np.asarray(ref_point), self.delta_weight,
-                    self.learner.scalarization)
-
-    def selection(self, ref_point: np.ndarray) -> dict:
-        """Selection scores S (4.2) of the members on their current evaluations and the members chosen to update."""
-        s = self.pipeline.select(self.view(ref_point), self.config)
-        return {"scores": s.scores, "selected": s.selected, "regret": s.regret, "uncertainty": s.uncertainty,
-                "alpha": s.alpha}
-
-    def gap_target(self, ranges: Optional[tuple] = None) -> Optional[tuple]:
-        """(weight, gap end points) of the front's largest gap (:func:`emos_plugin.pipeline.gap_target`)."""
-        return gap_target(self.view(), ranges)
-
-    def compute_fitness(self, total_timesteps: int) -> np.ndarray:
-        """Novelty, novelty weight and fitness of every member (4.3, the configured fitness step); updates
-        ``fitness_values``, ``novelty_values``, ``omega``, ``mutation_fitness`` and ``hv_contributions``."""
-        fit = self.pipeline.fitness(self.view(total_timesteps=total_timesteps), self.config)
-        self.fitness_values, self.novelty_values, self.omega = fit.values, fit.novelty, fit.omega
-        self.mutation_fitness, self.hv_contributions = fit.mutation, fit.hv_contributions
-        return self.fitness_values
-
-    def _mutation_fitness(self) -> np.ndarray:
-        """Raw-return fitness of the members for the adaptive mutation rate (``fitness_values`` on raw returns)."""
-        f = getattr(self, "mutation_fitness", None)
-        return self.fitness_values if f is None or len(f) != len(self.fitness_values) else f
-
-    def evolve(self, protected: Optional[List[int]] = None) -> EvolutionStep:
-        """One evolutionary step on the members and ``fitness_values`` (Algorithm 3; :func:`emos_plugin.pipeline.vary`).
-
-        Each child overwrites its slot in place (optimizer reset; normalizer moments and lineage root
-        of the parent it mainly comes from; with ``child_weight="gap"`` the gap's weight). Members in
-        ``protected`` are not replaced unless fewer than ``num_offspring`` others remain.
-        """
-        fit = Fitness(self.fitness_values, getattr(self, "novelty_values", None), getattr(self, "omega", 0.0),
-                      self._mutation_fitness())
-        parents, replaced, children = vary(self.view(), self.pipeline, fit, protected,
-                                           lambda i: self.members[i].parameters(), self.config, self.np_random)
-        step = EvolutionStep(parents, replaced, [], [], [], [], [], [])
-        for child in children:
-            member = self.members[child.slot]
-            member.clone_from(self.members[child.source], child.params)
-            if child.weight is not None:
-                member.set_weight(child.weight)
-            step.crossover.append(child.crossover)
-            step.points.append(child.points)
-            step.clone_of.append(child.clone_of)
-            step.mutation_rates.append(child.rate)
-            step.parent_pairs.append(child.pair)
-            step.weights.append(member.weight.tolist())
-        return step
 
     # ----------------------------------------------------------------- training
     def warmup_steps_needed(self) -> int:
@@ -419,7 +345,12 @@ class EMOS(MemberExecution, RunLogging, PGMORL):
             raise ValueError(f"num_eval_weights_for_eval must be >= 1; got {num_eval_weights_for_eval}")
         self.num_eval_weights_for_eval = num_eval_weights_for_eval
         checkpointer = persistence.Checkpointer(checkpoint_dir, checkpoint_every)
-        resumed = persistence.resume_into(self, resume, checkpoint_dir, resume_changes, allow_unsealed)
+        found = persistence.checkpoint_to_resume(resume, checkpoint_dir, allow_unsealed)
+        if found is not None:
+            self.load_state_dict(found[1], resume_changes)
+            logger.info("resumed from %s at step %d (generation %d, warm-up iterations %d)", found[0], self.global_step,
+                        self.generation, self.warmup_done)
+        resumed = found is not None
         self.warmup_done = self.warmup_done if resumed else 0
         self.total_timesteps = int(total_timesteps)
         self.ref_point = ref
@@ -441,7 +372,7 @@ class EMOS(MemberExecution, RunLogging, PGMORL):
             for it in range(self.warmup_done, self.warmup_iterations):
                 self._train_round(list(range(self.pop_size)), 1)
                 self.warmup_done = it + 1
-                checkpointer.step(self, self.warmup_done)
+                checkpointer.step(self.state_dict, self.warmup_done)
                 if callback is not None and callback(self):
                     stop = True
                     break
@@ -452,9 +383,9 @@ class EMOS(MemberExecution, RunLogging, PGMORL):
                 logger.info("warm-up done at step %d; front %s", self.global_step, np.round(self.archive.evaluations, 1))
             while not stop and self.budget_used + batch * self.config.num_updates <= total_timesteps:
                 self.run_generation(ref, known_pareto_front)
-                checkpointer.step(self, self.generation)
+                checkpointer.step(self.state_dict, self.generation)
                 stop = bool(callback is not None and callback(self))
-            checkpointer.step(self, 0, force=True)
+            checkpointer.step(self.state_dict, 0, force=True)
         finally:
             self._bar.close()
             self._bar = None
@@ -465,112 +396,5 @@ class EMOS(MemberExecution, RunLogging, PGMORL):
         if self.log:
             self.close_wandb()
 
-    def run_generation(self, ref_point: np.ndarray, known_pareto_front=None) -> dict:
-        """One generation (Algorithm 1's loop body): select (4.2), choose weights, update by MOPPO, evaluate,
-        fitness (4.3), then the evolutionary step (:meth:`_evolution_phase`, Algorithm 3).
-
-        The steps are :attr:`pipeline`'s (:mod:`emos_plugin.pipeline`). With ``base_iterations`` every member
-        first trains that many iterations on its own weight; selection uses the evaluations the generation
-        started from. Without ``evolution`` (the independent control) the generation ends after the fitness.
-        Budget: at most ``total_timesteps`` (:attr:`budget_used`); iterations are cut to what is left.
-        """
-        cfg, T, steps = self.config, self.total_timesteps, self.pipeline
-        batch = self.steps_per_iteration * self.num_envs
-        self.generation += 1
-        view = self.view(ref_point)
-        choice = steps.select(view, cfg)  # Algorithm 2: the members of lowest S
-        selected = choice.selected
-        for i, w in zip(selected, steps.weights(view, selected, self.np_random)):
-            if w is not None:
-                self.members[i].set_weight(w)
-        base = iterations_within(cfg.base_iterations, T - self.budget_used, batch, self.pop_size)
-        self._train_round(list(range(self.pop_size)), base)  # base training of every member (0: Algorithm 1)
-        iterations = iterations_within(self.evolutionary_iterations, T - self.budget_used, batch, len(selected))
-        self._train_round(selected.tolist(), iterations)  # MOPPO updates of the selected members
-        # shared statistics moved for every member: all are re-evaluated
-        self.evaluate_members(None if not cfg.member_normalizers or base > 0 else selected.tolist())
-        self.compute_fitness(T)
-        first = int(selected[0])
-        extra = {
-            "selected": first, "selected_all": selected.tolist(), "scores": choice.scores.tolist(),
-            "selected_weight": self.members[first].weight.tolist(),
-            "regret": float(choice.regret[first]), "uncertainty": float(choice.uncertainty[first]),
-            "base_iterations": base, "iterations": iterations,
-            "alpha": choice.alpha, "beta": 1.0 - choice.alpha, "omega": self.omega,
-            "novelty": float(self.novelty_values[first]), "fitness_max": float(self.fitness_values.max()),
-            "fitness_min": float(self.fitness_values.min()), "generation": self.generation,
-        }
-        if self.hv_contributions is not None:
-            extra["hv_contributions"] = self.hv_contributions.tolist()
-        if cfg.evolution:
-            extra.update(self._evolution_phase(selected, batch))
-        extra.update({f"seconds_{k}": v for k, v in self.timings.items()})
-        self._log_metrics(ref_point, known_pareto_front, extra)
-        logger.info("generation %d step %d: updated %s, replaced %s", self.generation, self.global_step,
-                    selected.tolist(), extra.get("replaced"))
-        return extra
-
-    def _evolution_phase(self, selected: np.ndarray, batch: int) -> dict:
-        """Algorithm 3: evolve, fine-tune the children (``child_finetune_iterations``), evaluate them, accept or
-        restore each (the acceptance step), record each against its parents."""
-        cfg, accept = self.config, self.pipeline.acceptance
-        parent_evals = self.evaluations.copy()
-        if accept is not None and self.ref_point is None:
-            raise ValueError(f"child_acceptance={cfg.child_acceptance!r} needs the reference point of train()")
-        saved = [m.snapshot() for m in self.members] if accept is not None else None
-        t0 = time.perf_counter()
-        step = self.evolve(selected.tolist() if cfg.protect_updated else None)
-        self.timings["evolve"] += time.perf_counter() - t0
-        children = step.replaced.tolist()
-        if not children:  # replacement="dominated" and every member on the population's front: no child
-            return {"replaced": -1, "parents": step.parents.tolist(),
-                    "children_dominated_share": self.children_dominated_share()}
-        finetune = iterations_within(cfg.child_finetune_iterations, self.total_timesteps - self.budget_used, batch,
-                                     len(children))
-        self._train_round(children, finetune)
-        # shared normalizers: the fine-tune moved every member's statistics, so every member is re-evaluated
-        self.evaluate_members(children if cfg.member_normalizers or finetune == 0 else None)
-        dominated, accepted, restored = [], [], []
-        for k, slot in enumerate(children):
-            pair = step.parent_pairs[k]
-            child_eval = self.evaluations[slot].copy()
-            dom = ev.dominated_by(child_eval, parent_evals[pair])
-            keep = True
-            if accept is not None:
-                before = self.evaluations.copy()
-                before[slot] = saved[slot]["evaluation"]
-                keep = accept(before, self.evaluations, self.ref_point)
-                if not keep:
-                    self.members[slot].restore(saved[slot])
-                    restored.append(slot)
-            dominated.append(dom)
-            accepted.append(keep)
-            self.children.append({"generation": self.generation, "slot": int(slot), "parents": pair,
-                                  "parent_evaluations": parent_evals[pair].tolist(),
-                                  "evaluation": child_eval.tolist(), "dominated": bool(dom),
-                                  "crossover": bool(step.crossover[k]), "finetune_iterations": finetune,
-                                  "weight": step.weights[k], "accepted": bool(keep)})
-        if restored and not cfg.member_normalizers and finetune > 0:
-            # the fine-tune moved the shared statistics the restored members' evaluations were taken under
-            self.evaluate_members(restored)
-        return {"mutation_rate": step.mutation_rates[0], "crossover": int(step.crossover[0]),
-                "replaced": int(step.replaced[0]), "parents": step.parents.tolist(),
-                "child_dominated": int(dominated[0]), "child_accepted": int(accepted[0]),
-                "child_weight": step.weights[0], "children_dominated_share": self.children_dominated_share()}
-
-    def children_accepted_share(self) -> float:
-        """Share of all children so far that kept their slot (1 with ``child_acceptance="always"``; nan before any)."""
-        if not self.children:
-            return float("nan")
-        return float(np.mean([c.get("accepted", True) for c in self.children]))
-
-    def children_dominated_share(self) -> float:
-        """Share of all children so far whose evaluation was dominated by one of their parents' (nan before any)."""
-        if not self.children:
-            return float("nan")
-        return float(np.mean([c["dominated"] for c in self.children]))
-
     _bar = None
-    ref_point: Optional[np.ndarray] = None  # the hypervolume reference point of the running train() call
-    hv_contributions: Optional[np.ndarray] = None
     archived_policy_class = ArchivedPolicy  # what the archive holds (persistence rebuilds archives with it)

@@ -22,7 +22,7 @@ import dataclasses
 import logging
 import random
 from pathlib import Path
-from typing import Any, Optional, Union
+from typing import Any, Callable, Optional, Union
 
 import gymnasium as gym
 import numpy as np
@@ -38,7 +38,7 @@ from emos_plugin.normalization import NormalizerState, ObservationStats
 
 logger = logging.getLogger(__name__)
 
-Run = Any  # an emos_plugin.emos.EMOS (or a subclass); this module never imports it
+Run = Any  # an emos_plugin.emos.EMOS (or a subclass): only load_checkpoint builds one, from the caller's class
 # Constructor arguments (learner fields as learner.NAME) whose change makes a checkpoint unusable for a run.
 _STRUCTURAL = ("env_id", "pop_size", "learner.num_envs", "learner.actor_hidden", "learner.critic_hidden",
                "learner.steps_per_iteration")
@@ -72,19 +72,14 @@ def random_states(generator: np.random.Generator) -> dict:
             "python": [version, list(internal), gauss]}
 
 
-def learner_states(agent: Run) -> list[dict]:
-    """States of the members' learner generators (MOPPO's ``np_random``, one per member)."""
-    return [_plain(a.np_random.bit_generator.state) for a in agent.agents]
-
-
-def restore_learner_states(agent: Run, states: Optional[list]) -> None:
-    """Restore :func:`learner_states` in place; a file without them (format < 3, one generator shared by the
+def restore_learner_states(learners: list, states: Optional[list]) -> None:
+    """Restore the learners' generator states (``random.learners``) in place; a file without them (format < 3, one generator shared by the
     operators and every learner) keeps the learners' generators derived from the seed, with a warning."""
     if states is None:
         logger.warning("checkpoint of format < 3 has no learner generators: the members' minibatch order continues "
                        "from generators derived from the seed, so the rest of the run differs from the original's")
         return
-    for a, state in zip(agent.agents, states):
+    for a, state in zip(learners, states):
         a.np_random.bit_generator.state = state
 
 
@@ -100,21 +95,6 @@ def restore_random_states(generator: np.random.Generator, states: dict) -> None:
 
 
 # --------------------------------------------------------------------------- EMOS <-> plain dict
-def init_args(agent: Run) -> dict:
-    """Constructor arguments of ``agent`` as plain values (everything but logging/display); the learner's
-    settings are its ``learner`` (:meth:`LearnerConfig.to_dict`), warm-up / generation lengths as given
-    (None: derived from the budget)."""
-    warmup, evolutionary = getattr(agent, "_schedule_given", (agent.warmup_iterations, agent.evolutionary_iterations))
-    return {
-        "env_id": agent.env_id, "origin": np.asarray(agent.origin, dtype=float).tolist(),
-        "pop_size": agent.pop_size, "warmup_iterations": warmup, "evolutionary_iterations": evolutionary,
-        "num_weight_candidates": agent.num_weight_candidates, "num_performance_buffer": agent.num_performance_buffer,
-        "performance_buffer_size": agent.performance_buffer_size, "min_weight": agent.min_weight,
-        "max_weight": agent.max_weight, "delta_weight": agent.delta_weight, "sparsity_coef": agent.sparsity_coef,
-        "gamma": agent.gamma, "seed": agent.seed, "device": str(agent.device), "learner": agent.learner.to_dict(),
-    }
-
-
 def checkpoint_learner(ckpt: dict) -> LearnerConfig:
     """The learner a checkpoint was trained with; checkpoints without one (written before LearnerConfig)
     get their PGMORL-style arguments mapped onto it, the rest at today's defaults."""
@@ -125,45 +105,6 @@ def comparable_args(args: dict) -> dict:
     """Stored constructor arguments flat: the learner's fields as ``learner.FIELD`` (PGMORL-style ones mapped onto it)."""
     rest, learner = split_legacy(args)
     return {**rest, **{f"learner.{k}": v for k, v in learner.to_dict().items()}}
-
-
-def _archived_to_plain(policy: Any, evaluation: np.ndarray) -> dict:
-    entry = {"network": policy.network.state_dict(), "obs_stats": _plain(policy.obs_stats.to_dict()),
-             "evaluation": _plain(np.asarray(evaluation, dtype=np.float64))}
-    for f in dataclasses.fields(policy):
-        if f.name not in ("network", "obs_stats"):
-            entry[f.name] = _plain(getattr(policy, f.name))
-    return entry
-
-
-def state_dict(agent: Run) -> dict:
-    """Everything needed to rebuild ``agent`` and resume its training, as plain values and tensors."""
-    action_space = agent.action_space
-    return {
-        "format": CHECKPOINT_FORMAT, "format_version": FORMAT_VERSION, "versions": package_versions(),
-        "init_args": init_args(agent), "emos_config": agent.config.to_dict(),
-        "spaces": {"obs_shape": list(agent.observation_shape), "action_shape": list(action_space.shape),
-                   "action_low": _plain(np.asarray(action_space.low)), "action_high": _plain(np.asarray(action_space.high)),
-                   "reward_dim": int(agent.reward_dim)},
-        "preset": agent.preset,
-        "members": [{k: v if k in ("network", "optimizer") else _plain(v) for k, v in m.to_state().items()}
-                    for m in agent.members],
-        "evaluations": _plain(np.asarray(agent.evaluations, dtype=np.float64)),
-        "episode_returns": _plain(np.asarray(agent.episode_returns, dtype=np.float64)),
-        "fitness_values": _plain(np.asarray(agent.fitness_values, dtype=np.float64)),
-        "novelty_values": _plain(getattr(agent, "novelty_values", None)),
-        "omega": _plain(getattr(agent, "omega", None)),
-        "archive": [_archived_to_plain(p, e) for p, e in zip(agent.archive.individuals, agent.archive.evaluations)],
-        "env_statistics": env_statistics(agent.env),
-        "children": _plain(agent.children, arrays="list"),
-        "progress": {"global_step": int(agent.global_step), "generation": int(agent.generation),
-                     "warmup_done": int(getattr(agent, "warmup_done", 0)), "eval_steps": int(agent.eval_steps),
-                     "train_iterations": int(agent.train_iterations), "evaluations_done": int(agent.evaluations_done),
-                     "total_timesteps": getattr(agent, "total_timesteps", None)},
-        "history": _plain(agent.history, arrays="list"),
-        "timings": _plain(getattr(agent, "timings", None)),
-        "random": {**random_states(agent.np_random), "learners": learner_states(agent)},
-    }
 
 
 def _network(ckpt: dict, state: dict) -> MOPPONet:
@@ -244,73 +185,33 @@ def refuse_or_log_differences(differences: list[str], allow_changes: bool) -> No
     logger.warning("resuming with changed settings (checkpoint -> this run): %s", ", ".join(differences))
 
 
-def _check_fits(agent: Run, ckpt: dict, allow_changes: bool = False) -> None:
-    """The checkpoint was written by a run of the same sizes as ``agent``, with every key and shape of its state,
-    and (unless ``allow_changes``) of the same settings: :func:`run_differences` finds none.
+def check_fits(reference: dict, ckpt: dict, allow_changes: bool = False) -> None:
+    """A checkpoint payload fits the run whose own payload is ``reference``: the same sizes, every key and shape of
+    it (:func:`check_structure`) and (unless ``allow_changes``) the same settings (:func:`run_differences` finds none).
 
-    The reference structure is ``state_dict(agent)`` (nothing is hard-coded), compared by
-    :func:`check_structure`; raises :class:`CheckpointError` naming the argument or key that differs.
+    Raises :class:`CheckpointError` naming the argument or key that differs.
     """
     for key in ("init_args", "emos_config"):
         if not isinstance(ckpt.get(key), dict):
             raise CheckpointError(f"checkpoint key {key} is missing" if key not in ckpt else
                                   f"checkpoint key {key}: expected a dict, found {_kind(ckpt[key])}")
-    mine, theirs = comparable_args(init_args(agent)), comparable_args(ckpt["init_args"])
+    mine, theirs = comparable_args(reference["init_args"]), comparable_args(ckpt["init_args"])
     bad = [k for k in _STRUCTURAL if mine.get(k) != theirs.get(k)]
     if bad:
         raise CheckpointError("checkpoint does not fit this EMOS instance: " +
                               ", ".join(f"{k}={theirs.get(k)!r} (run: {mine.get(k)!r})" for k in bad))
     older = isinstance(ckpt.get("format_version"), int) and ckpt["format_version"] < FORMAT_VERSION
-    reference = state_dict(agent)
     check_structure(reference, ckpt, allow_missing=older)
     # a fresh run has no archive to compare with; its networks have the members' architecture
     for i, entry in enumerate(ckpt["archive"]):
         check_structure({"network": reference["members"][0]["network"]}, entry, f"archive[{i}]")
-    refuse_or_log_differences(run_differences(ckpt, mine, agent.config.to_dict(), agent.preset), allow_changes)
+    refuse_or_log_differences(run_differences(ckpt, mine, reference["emos_config"], reference["preset"]), allow_changes)
 
 
-def restore_state(agent: Run, ckpt: dict, allow_changes: bool = False) -> None:
-    """Load a checkpoint's state (read by :func:`read_checkpoint`) into a compatible ``agent`` in place.
-
-    A checkpoint of other settings (seed, preset, EMOS configuration, constructor arguments) is refused
-    with :class:`CheckpointError` unless ``allow_changes`` (then the differences are logged).
-    """
-    ArchivedPolicy = type(agent).archived_policy_class
-    _check_fits(agent, ckpt, allow_changes)
-    restore_env_statistics(agent.env, ckpt["env_statistics"])  # the shared statistics, before the members read them
-    for member, m in zip(agent.members, ckpt["members"]):
-        member.load_state(m)
-    agent.evaluations = _np(ckpt["evaluations"])
-    agent.episode_returns = _np(ckpt["episode_returns"])
-    agent.fitness_values = _np(ckpt["fitness_values"])
-    if ckpt.get("novelty_values") is not None:
-        agent.novelty_values = _np(ckpt["novelty_values"])
-    if ckpt.get("omega") is not None:
-        agent.omega = ckpt["omega"]
-    names = {f.name for f in dataclasses.fields(ArchivedPolicy)}
-    agent.archive.individuals, agent.archive.evaluations = [], []
-    for e in archive_entries(ckpt):
-        kwargs = {k: (_np(v) if isinstance(v, th.Tensor) else v) for k, v in e.items() if k in names}
-        agent.archive.individuals.append(ArchivedPolicy(**kwargs))
-        agent.archive.evaluations.append(e["evaluation"])
-    agent.children = list(ckpt.get("children", []))
-    prog = ckpt["progress"]
-    agent.eval_steps = int(prog.get("eval_steps", 0))
-    agent.train_iterations = int(prog.get("train_iterations", 0))
-    agent.evaluations_done = int(prog.get("evaluations_done", 0))
-    agent.global_step, agent.generation, agent.warmup_done = prog["global_step"], prog["generation"], prog["warmup_done"]
-    if prog.get("total_timesteps") is not None:
-        agent.total_timesteps = prog["total_timesteps"]
-    agent.history = list(ckpt["history"])
-    if ckpt.get("timings") is not None:
-        agent.timings = dict(ckpt["timings"])
-    restore_random_states(agent.np_random, ckpt["random"])
-    restore_learner_states(agent, ckpt["random"].get("learners"))
-
-
-def save_checkpoint(agent: Run, path: PathLike) -> Path:
-    """Write ``agent``'s full state, sealed with its digest (:func:`seal`), to ``path`` atomically; returns the path."""
-    return atomic_torch_save(seal(state_dict(agent)), path)
+def save_checkpoint(state: dict, path: PathLike) -> Path:
+    """Write a run's payload (``EMOS.state_dict()``), sealed with its digest (:func:`seal`), to ``path`` atomically;
+    returns the path."""
+    return atomic_torch_save(seal(state), path)
 
 
 def load_checkpoint(path: PathLike, cls: type, allow_unsealed: bool = False, **overrides: Any) -> Run:
@@ -340,7 +241,7 @@ def load_checkpoint(path: PathLike, cls: type, allow_unsealed: bool = False, **o
         agent = cls(**kwargs)
     except TypeError as err:  # missing or unknown constructor arguments in init_args
         raise CheckpointError(f"checkpoint key init_args does not fit {cls.__name__}: {err}") from None
-    restore_state(agent, ckpt, allow_changes=True)  # the overrides are the caller's explicit changes
+    agent.load_state_dict(ckpt, allow_changes=True)  # the overrides are the caller's explicit changes
     return agent
 
 
@@ -358,29 +259,31 @@ class Checkpointer:
         """The checkpoint file (``directory/latest.pt``), or None."""
         return None if self.directory is None else self.directory / LATEST
 
-    def step(self, agent: Run, count: int, force: bool = False) -> Optional[Path]:
-        """Save if ``count`` is a multiple of ``every`` (or ``force``); returns the path written."""
+    def step(self, state: Callable[[], dict], count: int, force: bool = False) -> Optional[Path]:
+        """Save the payload ``state()`` if ``count`` is a multiple of ``every`` (or ``force``); returns the path written."""
         if self.directory is None or not (force or count % self.every == 0):
             return None
-        path = save_checkpoint(agent, self.path)
-        logger.debug("checkpoint %s (step %d, generation %d)", path, agent.global_step, agent.generation)
+        payload = state()
+        path = save_checkpoint(payload, self.path)
+        logger.debug("checkpoint %s (step %d, generation %d)", path, payload["progress"]["global_step"],
+                     payload["progress"]["generation"])
         return path
 
 
-def resume_into(agent: Run, resume: Union[bool, PathLike, None], checkpoint_dir: Optional[PathLike],
-                allow_changes: bool = False, allow_unsealed: bool = False) -> bool:
-    """Restore ``agent`` for ``train(resume=...)``; returns whether a checkpoint was loaded.
+def checkpoint_to_resume(resume: Union[bool, PathLike, None], checkpoint_dir: Optional[PathLike],
+                         allow_unsealed: bool = False) -> Optional[tuple[Path, dict]]:
+    """The checkpoint ``train(resume=...)`` continues from, as (path, payload); None for a fresh run.
 
     ``resume=True`` continues from ``checkpoint_dir/latest.pt`` if it exists (else training starts
-    fresh); a path continues from that file or folder and must exist; False/None does nothing.
-    A checkpoint of other settings is refused unless ``allow_changes``, one without a seal unless
-    ``allow_unsealed`` (:class:`CheckpointError`, one line).
+    fresh); a path continues from that file or folder and must exist; False/None does nothing (and warns
+    that an existing ``latest.pt`` will be replaced). One without a seal is refused unless ``allow_unsealed``
+    (:class:`CheckpointError`, one line); the run checks that it fits (``EMOS.load_state_dict``).
     """
     if resume is None or resume is False:
         if checkpoint_dir is not None and (Path(checkpoint_dir) / LATEST).is_file():
             logger.warning("%s will be replaced by this new run (it holds: %s); resume=True would continue it",
                            Path(checkpoint_dir) / LATEST, describe_checkpoint(checkpoint_dir))
-        return False
+        return None
     if resume is True:
         if checkpoint_dir is None:
             raise ValueError("resume=True needs checkpoint_dir (or pass the checkpoint path as resume)")
@@ -388,10 +291,7 @@ def resume_into(agent: Run, resume: Union[bool, PathLike, None], checkpoint_dir:
         remove_stale_temporaries(path)
         if not path.is_file():
             logger.info("no checkpoint in %s yet; starting a fresh run", checkpoint_dir)
-            return False
+            return None
     else:
         path = resolve_checkpoint(resume)
-    restore_state(agent, read_checkpoint(path, allow_unsealed), allow_changes)
-    logger.info("resumed from %s at step %d (generation %d, warm-up iterations %d)", path, agent.global_step,
-                agent.generation, agent.warmup_done)
-    return True
+    return path, read_checkpoint(path, allow_unsealed)

@@ -248,14 +248,14 @@ def test_stale_temporary_files_are_removed_on_resume(tmp_path):
     stale = tmp_path / f".latest.pt.{dead_pid()}.tmp"
     stale.write_bytes(b"")
     agent = EMOS("mo-hopper-2d-v4", **KW)
-    assert P.resume_into(agent, True, tmp_path) is False  # nothing to resume from: a fresh run
+    assert P.checkpoint_to_resume(True, tmp_path) is None  # nothing to resume from: a fresh run
     assert not stale.exists()
 
 
 def test_library_warns_before_replacing_a_checkpoint(copy_of, caplog):
     agent = EMOS("mo-hopper-2d-v4", **KW)
     with caplog.at_level(logging.WARNING, logger="emos_plugin.persistence"):
-        assert P.resume_into(agent, False, copy_of) is False
+        assert P.checkpoint_to_resume(False, copy_of) is None
     step = P.read_checkpoint(copy_of)["progress"]["global_step"]
     assert "will be replaced by this new run" in caplog.text and f"step {step:,}, generation 0" in caplog.text
 

@@ -63,7 +63,7 @@ def _cycle(graph: dict[str, set[str]]):
 
 def test_the_import_graph_has_no_circle():
     graph = {m: _imports(m) for m in MODULES}
-    assert graph["emos"] >= {"population", "pipeline", "persistence"}  # the graph is read, not empty
+    assert graph["emos"] >= {"population", "generation", "persistence"}  # the graph is read, not empty
     assert _cycle(graph) is None, f"import circle: {' -> '.join(_cycle(graph))}"
 
 

@@ -175,3 +175,19 @@ def test_resume_after_crash_equals_uninterrupted_run(tmp_path, crash_at, uninter
     assert [h["global_step"] for h in resumed.history] == [h["global_step"] for h in reference.history]
     final = P.read_checkpoint(tmp_path)  # the final checkpoint is the finished run
     assert final["progress"]["global_step"] == reference.global_step and final["progress"]["generation"] == 3
+
+
+def test_checkpoints_are_written_and_checked_from_payloads_alone(tmp_path, trained, saved):
+    # persistence is given payloads (EMOS.state_dict()), never the run: write, read and fit checks on dicts
+    ckpt = P.read_checkpoint(saved)
+    again = P.read_checkpoint(P.save_checkpoint(ckpt, tmp_path / "copy.pt"))
+    assert again["progress"] == ckpt["progress"] and again["init_args"] == ckpt["init_args"]
+    reference = trained.state_dict()
+    P.check_fits(reference, again)  # the run's own payload fits
+    other_seed = dict(again, init_args={**again["init_args"], "seed": 99})
+    with pytest.raises(P.CheckpointError, match="seed 99 -> 0"):
+        P.check_fits(reference, other_seed)
+    P.check_fits(reference, other_seed, allow_changes=True)  # an explicit change is allowed (and logged)
+    smaller = dict(again, members=again["members"][:2], init_args={**again["init_args"], "pop_size": 2})
+    with pytest.raises(P.CheckpointError, match="pop_size=2 .run: 3."):
+        P.check_fits(reference, smaller)

@@ -158,7 +158,7 @@ KILL_GENERATION, RUN_GENERATIONS = 2, 3  # resumed from generation 1's checkpoin
 
 def comparable_state(agent: EMOS) -> dict:
     """``state_dict`` of a run without what differs between processes by nature (versions, timings, Python's random)."""
-    state = P.state_dict(agent)
+    state = agent.state_dict()
     for key in ("versions", "timings"):
         state.pop(key)
     state["random"] = {k: v for k, v in state["random"].items() if k != "python"}
