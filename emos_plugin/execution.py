@@ -16,10 +16,11 @@ import time
 from typing import List, Optional
 
 import numpy as np
+import torch as th
 
 from emos_plugin.evaluation import evaluate_networks
 from emos_plugin.normalization import NormalizerState, ObservationStats
-from emos_plugin.seeding import EVAL_SEEDS, SEED_SPACE, TRAIN_SEEDS, derived_seed
+from emos_plugin.seeding import EVAL_SEEDS, SEED_SPACE, TRAIN_SEEDS, derived_seed, iteration_seeds
 from emos_plugin.vecenv import counted_steps
 from emos_plugin.workers import TrainTask, WorkerSpec, eval_tasks, merge_evaluations
 
@@ -102,13 +103,18 @@ class MemberExecution:
         agent.global_step = self.global_step
         if not member.shared:
             member.normalizer.apply(self.env)
+        iteration = self.train_iterations
         if cfg.fresh_starts:
-            agent.seed = None if self.seed is None else derived_seed(self.seed, TRAIN_SEEDS, self.train_iterations)
+            agent.seed = None if self.seed is None else derived_seed(self.seed, TRAIN_SEEDS, iteration)
         self.train_iterations += 1
         max_iterations = max(1, self.total_timesteps // (self.steps_per_iteration * self.num_envs))
         before = self.env_steps()
         t0 = time.perf_counter()
-        with contextlib.redirect_stdout(io.StringIO()):  # MOPPO.train prints its SPS
+        # action sampling: torch's stream seeded from (seed, run-wide iteration), as in a worker, so one seed gives
+        # one run in process and on any pool; the caller's global torch stream is left as it was
+        with th.random.fork_rng(devices=[]), contextlib.redirect_stdout(io.StringIO()):  # MOPPO.train prints its SPS
+            if self.seed is not None:
+                th.manual_seed(iteration_seeds(self.seed, iteration)[0])
             agent.train(self.start_time, self.train_iterations, max_iterations)
         self.timings["train"] += time.perf_counter() - t0
         if not member.shared:

@@ -144,6 +144,11 @@ def test_same_seed_gives_the_same_run_with_one_or_two_worker_processes(tiny_kwar
     two.train(tiny_budget(two, 3), ref_point=REF)
     assert two.generation == 3
     _same_state(one, two)
+    # one execution path and one seeding regime: the same run in this process (no pool)
+    inline = _tiny(tiny_kwargs, **kw)
+    inline.train(tiny_budget(inline, 3), ref_point=REF)
+    assert inline.backend == "inline"
+    _same_state(inline, two)
 
 
 @pytest.mark.slow
