@@ -99,3 +99,25 @@ def test_tune_cli_takes_the_control_and_its_learner_space(tmp_path, capsys, fake
     text = (tmp_path / "tuned.toml").read_text()
     assert f"[variants.learner-{ENV}]" in text and 'base = ["moppo-indep", "emos"]' in text and "learner = {" in text
     assert f"--algos moppo-indep@learner-{ENV} emos@learner-{ENV}" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("algo", ["emos", "moppo-indep"])
+def test_zoo_learner_variant_builds_rl_zoo_halfcheetah_ppo_on_the_m1_schedule(algo):
+    from emos_plugin import EMOS
+
+    name = f"{algo}@zoo-learner" if algo == "emos" else f"{algo}@zoo-learner-training"
+    spec, m1 = resolve_algo(name, "m1"), resolve_algo(algo, "m1")
+    validate_spec(spec)
+    agent = EMOS("mo-halfcheetah-v4", seed=0, log=False, progress_bar=False, **spec.params)
+    got = agent.learner
+    assert (list(got.actor_hidden), list(got.critic_hidden), got.activation) == ([256, 256], [256, 256], "relu")
+    assert (got.log_std_init, got.ortho_init, got.gamma) == (-2.0, False, 0.98)
+    assert (got.steps_per_iteration, got.num_minibatches, got.update_epochs) == (512, 32, 20)
+    assert got.num_envs * got.steps_per_iteration // got.num_minibatches == 64  # rl-zoo's minibatch
+    assert (got.learning_rate, got.gae_lambda, got.clip_coef) == (2.0633e-5, 0.92, 0.1)
+    assert (got.ent_coef, got.vf_coef, got.max_grad_norm) == (4.01762e-4, 0.58096, 0.8)
+    assert agent.gamma == 0.99  # the protocol's evaluation discount is not the training one
+    # warm-up and generations span the same env steps per member as the m1 preset's rows
+    batch, m1_batch = 4 * 512, m1.params["num_envs"] * m1.params["steps_per_iteration"]
+    assert spec.params["warmup_iterations"] * batch == m1.params["warmup_iterations"] * m1_batch
+    assert spec.params["evolutionary_iterations"] * batch == m1.params["evolutionary_iterations"] * m1_batch
