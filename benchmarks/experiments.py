@@ -5,18 +5,25 @@
 relative to the repository root; a run in several: the last folder's) and optionally ``report`` (the
 default ``--out`` of ``report``), ``ablation`` / ``figures`` (the defaults of ``ablation``) and ``headline``
 (the headline budget of the primary comparisons, :mod:`benchmarks.family`), ``emos`` / ``control`` (the labels
-of the default EMOS configuration of those runs and of its control, when not ``EMOS`` / ``MOPPO-indep``).
+of the default EMOS configuration of those runs and of its control, when not ``EMOS`` / ``MOPPO-indep``) and
+``cross_budget`` (pairs of runs at two different budgets the report compares per seed, :mod:`benchmarks.crossbudget`:
+a list of ``[A label, A budget, B label, B budget]``, e.g. ``["MORL/D", "steps200000", "EMOS", "steps1000000"]``
+for the hypervolume ratio MORL/D at 200k steps / EMOS at 1M steps; budgets as the records tag them,
+``steps<N>`` or ``min<N>``, the two different).
 """
 
 from __future__ import annotations
 
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 MANIFEST = Path(__file__).resolve().parent / "experiments.toml"
-KEYS = {"description", "folders", "report", "ablation", "figures", "headline", "emos", "control"}
+KEYS = {"description", "folders", "report", "ablation", "figures", "headline", "emos", "control", "cross_budget"}
+BUDGET = re.compile(r"(steps|min)[0-9]+(\.[0-9]+)?")  # a record's budget tag, as benchmarks.family orders them
+CrossPair = tuple[str, str, str, str]  # (A label, A budget, B label, B budget)
 
 
 @dataclass(frozen=True)
@@ -32,6 +39,7 @@ class Experiment:
     headline: str | None = None
     emos: str | None = None
     control: str | None = None
+    cross_budget: tuple[CrossPair, ...] = ()
 
     def paths(self) -> list[Path]:
         """The record folders: as written when run from the repository root, else under it."""
@@ -51,6 +59,29 @@ def _path(p: str | None) -> Path | None:
     return Path(p) if Path.cwd().resolve() == ROOT else ROOT / p
 
 
+def parse_cross_budget(value, where: str) -> tuple[CrossPair, ...]:
+    """The ``cross_budget`` entries of one experiment, validated: ``ValueError`` naming ``where`` (the manifest and
+    experiment), the field, the bad entry and the allowed shape."""
+    shape = ('cross_budget = [["A label", "A budget", "B label", "B budget"], ...], budgets steps<N> or min<N> '
+             '(e.g. ["MORL/D", "steps200000", "EMOS", "steps1000000"])')
+    if not isinstance(value, list):
+        raise ValueError(f"{where}: cross_budget must be a list of pairs; allowed: {shape}")
+    pairs = []
+    for i, entry in enumerate(value):
+        if not (isinstance(entry, list) and len(entry) == 4 and all(isinstance(x, str) and x for x in entry)):
+            raise ValueError(f"{where}: cross_budget entry {i} {entry!r} is not a list of 4 non-empty strings; "
+                             f"allowed: {shape}")
+        bad = [b for b in (entry[1], entry[3]) if not BUDGET.fullmatch(b)]
+        if bad:
+            raise ValueError(f"{where}: cross_budget entry {i} {entry!r} has budget {bad[0]!r}; allowed: {shape}")
+        if entry[1] == entry[3]:
+            raise ValueError(f"{where}: cross_budget entry {i} {entry!r} pairs one budget ({entry[1]}): the report's "
+                             f"paired table of that budget compares it already; allowed: two different budgets, "
+                             f"{shape}")
+        pairs.append(tuple(entry))
+    return tuple(pairs)
+
+
 def load_manifest(path: str | Path | None = None) -> dict[str, Experiment]:
     """Every experiment of the manifest, by name; ``ValueError`` naming the entry and key on a bad one."""
     path = Path(path) if path is not None else MANIFEST
@@ -65,7 +96,8 @@ def load_manifest(path: str | Path | None = None) -> dict[str, Experiment]:
             raise ValueError(f"{path}: experiment {name} needs folders = [\"benchmarks/results-...\", ...]")
         out[name] = Experiment(name, entry.get("description", ""), tuple(folders), entry.get("report"),
                                entry.get("ablation"), entry.get("figures"), entry.get("headline"), entry.get("emos"),
-                               entry.get("control"))
+                               entry.get("control"),
+                               parse_cross_budget(entry.get("cross_budget", []), f"{path}: experiment {name}"))
     return out
 
 

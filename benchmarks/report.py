@@ -12,6 +12,7 @@ import numpy as np
 
 from benchmarks.archive import rule_table
 from benchmarks.config import load_toml
+from benchmarks.crossbudget import check_pairs, cross_budget_section
 from benchmarks.family import budget_key as _budget_key
 from benchmarks.family import build_family, family_section
 from benchmarks.protocol import igd_to, pareto_front
@@ -343,30 +344,35 @@ def plot_best_fronts(ev, env: str, budget: str, path: Path, colors: dict | None 
 
 def build_report(dirs: str | Path | list, out: str | Path | None = None, thesis_dir: str | Path | None = None,
                  igd_reference: str | Path | None = None, headline: str | None = None,
-                 experiment: str | None = None, emos: str | None = None, control: str | None = None) -> Path:
+                 experiment: str | None = None, emos: str | None = None, control: str | None = None,
+                 cross_budget: tuple | list = ()) -> Path:
     """Write ``report.md``, ``curves_*.png``, ``front_*.png``, ``evaluations_igd.csv`` and the IGD reference
     fronts ``igd_reference.json`` of one or several results folders (see :func:`_load`) into ``out``.
 
     Every table reports both archive rules (:mod:`benchmarks.archive`); the primary comparisons
     (:mod:`benchmarks.family`, headline budget ``headline`` or the largest EMOS ran at) are Holm-corrected.
     ``experiment``: the manifest name the folders came from (named in the report); ``emos`` / ``control``: the
-    labels of the default EMOS configuration of these runs and of its control (default ``EMOS`` / ``MOPPO-indep``)."""
+    labels of the default EMOS configuration of these runs and of its control (default ``EMOS`` / ``MOPPO-indep``);
+    ``cross_budget``: pairs (A, A budget, B, B budget) compared per seed across budgets (:mod:`benchmarks.crossbudget`;
+    ``ValueError`` before anything is written when a side has no runs)."""
     dirs = [Path(d) for d in ([dirs] if isinstance(dirs, (str, Path)) else dirs)]
     for d in dirs:
         if not (d / "runs").is_dir():
             raise ValueError(f"DIR {d} is not a results folder (no runs/ inside)")
     dir_ = dirs[0] if len(dirs) == 1 else None
+    records, ev, runs = _load(dirs)
+    rules = rule_table(records)
+    check_pairs(rules, cross_budget)
     out = Path(out) if out is not None else dirs[-1] / "report"
     out.mkdir(parents=True, exist_ok=True)
     thesis = Path(thesis_dir) if thesis_dir is not None else THESIS_DIR
     thesis = thesis if thesis.is_dir() else None
     env_cfg = load_toml("envs").get("envs", {})
-    records, ev, runs = _load(dirs)
     given = json.loads(Path(igd_reference).read_text()) if igd_reference is not None else None
     refs = igd_references(ev, given)
     ev = add_igd(ev, refs)
     colors = report_colors(ev)
-    rules = add_igd(rule_table(records), refs)
+    rules = add_igd(rules, refs)
     family = build_family(rules, headline, emos, control)
     parts = ["# Benchmark report", "", (f"Experiment `{experiment}` (benchmarks/experiments.toml). " if experiment else "")
              + (f"Results folder: `{dir_}`" if dir_ is not None else "Results folders: " + ", ".join(f"`{d}`" for d in dirs)
@@ -385,6 +391,8 @@ def build_report(dirs: str | Path | list, out: str | Path | None = None, thesis_
         parts += [candidates_note(ev, budget), summary_table(rules, runs, budget),
                   paired_table(rules, budget, family=family, runs=runs), runs_table(ev, runs, budget, rules)]
     parts.insert(parts.index(versions_note(records)) + 1, family_section(family))
+    if cross_budget:
+        parts.insert(parts.index(versions_note(records)) + 2, cross_budget_section(rules, records, cross_budget))
     csv = ev.assign(front=[json.dumps(f) for f in ev["front"]],
                     **({"population": [json.dumps(p) if isinstance(p, dict) else "" for p in ev["population"]]}
                        if "population" in ev else {})).to_csv(index=False)
