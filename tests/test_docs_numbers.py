@@ -28,6 +28,23 @@ def test_the_results_documents_quote_reports():
         assert len(quoted) >= least, (doc, quoted)
 
 
+def test_the_intervals_across_budgets_are_checked_against_their_report(tmp_path, capsys):
+    # BENCHMARKS.md's 200k section quotes the report of cross-budget-200k-1m (its ratios across budgets)
+    rows = [row for name, _, row in doccheck.quoted_tables((ROOT / "BENCHMARKS.md").read_text())
+            if name == "cross-budget-200k-1m"]
+    assert any("MORL/D / EMOS" in row for row in rows), rows
+    # the committed report has MORL/D@200k / EMOS@1M on halfcheetah at 2.10 [1.71, 2.48]; a bound off by 0.01 fails
+    doc = tmp_path / "doc.md"
+    table = ("| env | A / B | HV ratio A/B | 95% interval |\n|---|---|---|---|\n"
+             "| mo-halfcheetah-v4 | MORL/D / EMOS | 2.10 | {} |\n")
+    command = "```bash\npython -m benchmarks report cross-budget-200k-1m\n```\n\n"
+    doc.write_text(command + table.format("[1.71, 2.48]"))
+    assert doccheck.main([str(doc)]) == 0, capsys.readouterr().out
+    doc.write_text(command + table.format("[1.71, 2.47]"))
+    assert doccheck.main([str(doc)]) == 1
+    assert "2.47 is not in the report of cross-budget-200k-1m" in capsys.readouterr().out
+
+
 def _doc(tmp_path: Path, cell: str) -> Path:
     doc = tmp_path / "doc.md"
     doc.write_text("# T\n\n## Ten minutes\n\n```bash\npython -m benchmarks report wallclock-10min\n```\n\n"
