@@ -256,6 +256,9 @@ def add_tune_parser(sub: argparse._SubParsersAction) -> None:
                    help="search-space TOML (default: configs/tune_space.toml; for moppo-indep configs/tune_space_learner.toml)")
     p.add_argument("--preset", default=None, help="hyperparameter preset of configs/algorithms.toml (e.g. laptop)")
     p.add_argument("--seed", type=int, default=0, help="seed of every trial's run and of the sampler")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="ALGO.KEY=VALUE",
+                   help="fix a hyperparameter of every trial's base, e.g. moppo-indep.budget_counts_evaluations=true "
+                        "(repeatable; part of the study's settings: a resumed study must give the same)")
     p.add_argument("--workers", type=_positive(int), default=1,
                    help="processes running trials at once on the same storage (default 1)")
     p.add_argument("--startup-trials", type=_positive(int), default=None,
@@ -290,12 +293,17 @@ def cmd_tune(args: argparse.Namespace) -> int:
     space = load_space(args.space or (LEARNER_SPACE if args.algo == "moppo-indep" else None), args.algo)
     if args.sampler == "grid":
         grid_space(space)
-    base = resolve_algo(args.algo, args.preset)
-    validate_spec(base)
+    overrides = parse_overrides(args.overrides)
+    if set(overrides) - {args.algo}:
+        raise ValueError(f"--set of tune fixes the tuned algorithm's base: only {args.algo}.KEY=VALUE; got "
+                         f"{sorted(set(overrides) - {args.algo})}")
+    base = resolve_algo(args.algo, args.preset, overrides)
+    validate_spec(base, overrides)
     env = resolve_env(args.env, args.ref_point, protocol=parse_protocol(args.protocol))
     budget_tag = f"steps{args.steps}" if args.steps is not None else f"min{args.minutes:g}"
     name = args.study_name or "-".join([args.algo, args.env, budget_tag] + ([args.preset] if args.preset else []))
-    settings = tune.study_settings(args.algo, args.env, budget_tag, args.preset, args.seed, space, args.sampler)
+    settings = tune.study_settings(args.algo, args.env, budget_tag, args.preset, args.seed, space, args.sampler,
+                                   overrides.get(args.algo))
     tune.check_storage(args.storage)
     if args.report:
         study = tune.load_study_for_report(args.storage, name)

@@ -21,7 +21,7 @@ from typing import Callable
 
 from benchmarks.config import CONFIG_DIR, AlgoSpec, EnvProtocol, resolve_algo, validate_spec
 from benchmarks.runner import RunTask, run_one
-from benchmarks.space import Param, grid_space, nest_params, space_fingerprint
+from benchmarks.space import Param, grid_space, keep_schedule_in_steps, nest_params, space_fingerprint
 from emos_plugin import lifecycle
 
 logger = logging.getLogger(__name__)
@@ -47,8 +47,10 @@ class Objective:
     run_fn: Callable = run_one  # run_one(task, on_eval) -> record (tests pass fakes)
 
     def task(self, params: dict) -> RunTask:
-        """The benchmark run of ``params`` (checked as the runner's ``--set`` would be)."""
-        spec = replace(self.base, params=nest_params(params, self.base.params))
+        """The benchmark run of ``params`` (checked as the runner's ``--set`` would be); the base's warm-up and
+        generation lengths keep their env steps when ``params`` change the iteration's size."""
+        nested = keep_schedule_in_steps(nest_params(params, self.base.params), self.base.params, params)
+        spec = replace(self.base, params=nested)
         validate_spec(spec)
         return RunTask(algo=spec, env=self.env, seed=self.seed, steps=self.steps, minutes=self.minutes,
                        eval_every_steps=self.eval_every_steps, eval_every_seconds=self.eval_every_seconds,
@@ -166,10 +168,14 @@ class _quiet_experimental:
 
 
 def study_settings(algo: str, env: str, budget_tag: str, preset: str | None, seed: int, space: list[Param],
-                   sampler: str) -> dict:
-    """What defines a study: stored with it and compared on resume (plain JSON values)."""
-    return json.loads(json.dumps({"algo": algo, "env": env, "budget": budget_tag, "preset": preset, "seed": seed,
-                                  "sampler": sampler, "space": space_fingerprint(space)}))
+                   sampler: str, overrides: dict | None = None) -> dict:
+    """What defines a study: stored with it and compared on resume (plain JSON values); ``overrides`` (the
+    base's ``--set`` values) only when given, so studies made without them resume as before."""
+    settings = {"algo": algo, "env": env, "budget": budget_tag, "preset": preset, "seed": seed,
+                "sampler": sampler, "space": space_fingerprint(space)}
+    if overrides:
+        settings["overrides"] = overrides
+    return json.loads(json.dumps(settings))
 
 
 def existing_study_conflict(storage, name: str, settings: dict) -> str | None:

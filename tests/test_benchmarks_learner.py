@@ -10,7 +10,7 @@ import pytest
 
 from benchmarks import tune
 from benchmarks.cli import main
-from benchmarks.config import CONFIG_DIR, parse_overrides, resolve_algo, validate_spec
+from benchmarks.config import CONFIG_DIR, parse_overrides, parse_protocol, resolve_algo, resolve_env, validate_spec
 from benchmarks.runner import run_one
 from benchmarks.space import LEARNER_SPACE, grid_space, load_space, nest_params
 from tests.benchmark_helpers import tiny_env
@@ -121,3 +121,51 @@ def test_zoo_learner_variant_builds_rl_zoo_halfcheetah_ppo_on_the_m1_schedule(al
     batch, m1_batch = 4 * 512, m1.params["num_envs"] * m1.params["steps_per_iteration"]
     assert spec.params["warmup_iterations"] * batch == m1.params["warmup_iterations"] * m1_batch
     assert spec.params["evolutionary_iterations"] * batch == m1.params["evolutionary_iterations"] * m1_batch
+
+
+def test_a_trial_with_shorter_iterations_keeps_the_base_schedule_in_env_steps():
+    from benchmarks.space import keep_schedule_in_steps
+
+    base = resolve_algo("moppo-indep", "m1").params  # 4 envs x 2048 steps, warm-up 10, generations of 1
+    objective = tune.Objective(base=resolve_algo("moppo-indep", "m1"), env=tiny_env(ENV), space=(), steps=1000)
+    for drawn, warm, gen in (({"steps_per_iteration": 512}, 40, 4), ({"steps_per_iteration": 1024}, 20, 2),
+                             ({"steps_per_iteration": 2048}, 10, 1)):
+        params = objective.task(drawn).algo.params
+        assert (params["warmup_iterations"], params["evolutionary_iterations"]) == (warm, gen)
+    # a length the trial draws itself is kept; a length the base leaves to the budget stays unset; >= 1
+    kept = keep_schedule_in_steps({**base, "steps_per_iteration": 512, "warmup_iterations": 3}, base,
+                                  {"steps_per_iteration": 512, "warmup_iterations": 3})
+    assert (kept["warmup_iterations"], kept["evolutionary_iterations"]) == (3, 4)
+    free = {k: v for k, v in base.items() if k != "warmup_iterations"}
+    assert "warmup_iterations" not in keep_schedule_in_steps({**free, "steps_per_iteration": 512}, free, {})
+    longer = keep_schedule_in_steps({**base, "steps_per_iteration": 8192}, base, {"steps_per_iteration": 8192})
+    assert (longer["warmup_iterations"], longer["evolutionary_iterations"]) == (2, 1)  # 10/4 -> 2, 1/4 -> 1
+
+
+def test_tune_set_fixes_the_base_of_every_trial_and_is_part_of_the_study(tmp_path, capsys, fake_adapter):  # noqa: F811
+    from benchmarks.provenance import code_version
+
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    args = ["tune", "--algo", "moppo-indep", "--env", ENV, "--trials", "1", "--steps", "1000", "--preset", "tiny",
+            "--storage", url, "--seed", "100", "--variant-file", str(tmp_path / "tuned.toml")]
+    assert main(args + ["--set", "moppo-indep.budget_counts_evaluations=true"]) == 0
+    study = optuna.load_study(study_name=f"moppo-indep-{ENV}-steps1000-tiny", storage=url)
+    run_id = study.trials[0].user_attrs["run_id"]
+
+    def trial_run_id(over):
+        base = resolve_algo("moppo-indep", "tiny", over)
+        objective = tune.Objective(base=base, env=resolve_env(ENV, None, protocol=parse_protocol([])), space=(),
+                                   seed=100, steps=1000, eval_every_steps=200, code=code_version())
+        return objective.task(study.trials[0].params).run_id
+
+    assert trial_run_id({"moppo-indep": {"budget_counts_evaluations": True}}) == run_id  # ran on the charged base
+    assert trial_run_id({}) != run_id
+    assert study.user_attrs["tune"]["overrides"] == {"budget_counts_evaluations": True}
+    before = (tmp_path / "s.db").read_bytes()
+    for extra, needle in ((["--trials", "2"], "exists with other overrides"),
+                          (["--trials", "2", "--set", "emos.novelty_k=3"], "only moppo-indep.KEY=VALUE"),
+                          (["--trials", "2", "--set", "moppo-indep.pop_size=0"], "pop_size")):
+        with pytest.raises(SystemExit) as exc:
+            main(args + extra)
+        assert exc.value.code == 2 and needle in capsys.readouterr().err
+    assert (tmp_path / "s.db").read_bytes() == before
