@@ -261,6 +261,9 @@ def add_tune_parser(sub: argparse._SubParsersAction) -> None:
                         "(repeatable; part of the study's settings: a resumed study must give the same)")
     p.add_argument("--workers", type=_positive(int), default=1,
                    help="processes running trials at once on the same storage (default 1)")
+    p.add_argument("--enqueue", default=None, metavar="FILE",
+                   help="TOML of [[trial]] tables, full points of the space (e.g. a known good learner), run "
+                        "first, each once per study (e.g. benchmarks/configs/tune_start_hopper.toml)")
     p.add_argument("--startup-trials", type=_positive(int), default=None,
                    help="random trials before TPE and the pruner act (default: trials // 3, 2 to 10)")
     p.add_argument("--ref-point", nargs="+", type=float, default=None, help="hypervolume reference point")
@@ -281,7 +284,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
     from benchmarks import tune
     from benchmarks.provenance import code_version
-    from benchmarks.space import LEARNER_SPACE, grid_space, load_space
+    from benchmarks.space import LEARNER_SPACE, grid_space, load_space, load_start_points
 
     optuna.logging.disable_default_handler()  # Optuna's trial lines go through this CLI's logging, once
     optuna.logging.enable_propagation()
@@ -293,6 +296,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     space = load_space(args.space or (LEARNER_SPACE if args.algo == "moppo-indep" else None), args.algo)
     if args.sampler == "grid":
         grid_space(space)
+    start_points = load_start_points(args.enqueue, space) if args.enqueue else []
     overrides = parse_overrides(args.overrides)
     if set(overrides) - {args.algo}:
         raise ValueError(f"--set of tune fixes the tuned algorithm's base: only {args.algo}.KEY=VALUE; got "
@@ -313,7 +317,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
         objective = tune.Objective(base=base, env=env, space=tuple(space), seed=args.seed, steps=args.steps,
                                    minutes=args.minutes, eval_every_steps=every_steps, eval_every_seconds=every_s,
                                    command=args.command_line, code=code_version())
-        study = tune.run_study(args.storage, name, objective, settings, args.trials, args.workers, args.startup_trials)
+        study = tune.run_study(args.storage, name, objective, settings, args.trials, args.workers, args.startup_trials,
+                               start_points=tuple(start_points))
     print(tune.best_text(study))
     if any(t.state.name == "COMPLETE" for t in study.trials):
         # the control's tuned learner is a variant of EMOS too (tuning the control favours no operator)

@@ -250,7 +250,7 @@ def _check_moppo_values(spec: AlgoSpec) -> None:
     """EMOS's own parameters and MOPPO's batch rule, checked without building an env."""
     import inspect
 
-    from emos_plugin.config import EMOSConfig, check_moppo_batch
+    from emos_plugin.config import EMOSConfig, check_moppo_batch, preset_config
 
     defaults = {k: p.default for k, p in inspect.signature(_algorithm_class(spec.algo).__init__).parameters.items()}
     value = {k: spec.params.get(k, defaults.get(k)) for k in ("num_envs", "steps_per_iteration", "num_minibatches")}
@@ -259,8 +259,8 @@ def _check_moppo_values(spec: AlgoSpec) -> None:
             from emos_plugin.learner import LEGACY_ARGS, learner_for
 
             config_keys = {f.name for f in fields(EMOSConfig)}
-            EMOSConfig(**{"pop_size": spec.params.get("pop_size", defaults["pop_size"]),
-                          **{k: v for k, v in spec.params.items() if k in config_keys}})
+            preset_config(spec.params.get("preset") or "default", spec.params.get("pop_size", defaults["pop_size"]),
+                          **{k: v for k, v in spec.params.items() if k in config_keys and k != "pop_size"})
             learner_for("", spec.params.get("learner"), **{k: spec.params.get(k) for k in LEGACY_ARGS})
         else:
             check_moppo_batch(**value)

@@ -57,6 +57,16 @@ class Param:
             return trial.suggest_int(self.name, int(self.low), int(self.high), log=self.log, step=self.step)
         return trial.suggest_categorical(self.name, list(self.choices))
 
+    def check(self, value: Any, where: str) -> None:
+        """``ValueError`` naming the parameter when ``value`` is not one this parameter can take."""
+        if self.type == "categorical":
+            if not any(value == c and isinstance(value, bool) == isinstance(c, bool) for c in self.choices):
+                raise ValueError(f"{where}: {self.name} = {value!r} is not one of its choices {list(self.choices)}")
+            return
+        _number(where, self.name, value, integer=self.type == "int")
+        if not self.low <= value <= self.high:
+            raise ValueError(f"{where}: {self.name} = {value!r} lies outside [low, high] = [{self.low}, {self.high}]")
+
     def grid_values(self) -> list:
         """Values of ``--sampler grid``."""
         return list(self.choices) if self.type == "categorical" else list(self.grid)
@@ -144,6 +154,36 @@ def load_space(path: str | Path | None = None, algo: str = "emos") -> list[Param
         raise ValueError(f"{where}: no parameters (add [params.NAME] tables)")
     allowed = allowed_keys(algo)["params"]
     return [parse_param(name, table, allowed, where) for name, table in tables.items()]
+
+
+def load_start_points(path: str | Path, space: list[Param]) -> list[dict]:
+    """The ``[[trial]]`` tables of a start-point file (``tune --enqueue``): each a full point of ``space``
+    (every parameter, each a value it can take), tried first; ``ValueError`` naming the file, point and parameter."""
+    path = Path(path)
+    where = f"--enqueue {path}"
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except FileNotFoundError:
+        raise ValueError(f"{where}: no such file") from None
+    except (OSError, tomllib.TOMLDecodeError) as err:
+        raise ValueError(f"{where}: not a readable TOML file ({err})") from None
+    unknown = sorted(set(data) - {"trial"})
+    points = data.get("trial")
+    if unknown or not isinstance(points, list) or not points:
+        raise ValueError(f"{where}: expected [[trial]] tables only (one per start point); got keys {sorted(data)}")
+    names = {p.name for p in space}
+    out = []
+    for i, point in enumerate(points):
+        at = f"{where}: trial {i + 1}"
+        extra, missing = sorted(set(point) - names), sorted(names - set(point))
+        if extra or missing:
+            raise ValueError(f"{at}: not a point of the search space ({'unknown ' + str(extra) if extra else ''}"
+                             f"{'; ' if extra and missing else ''}{'missing ' + str(missing) if missing else ''})")
+        for param in space:
+            param.check(point[param.name], at)
+        out.append({p.name: point[p.name] for p in space})
+    return out
 
 
 WIDTH_FIELDS = ("actor_hidden", "critic_hidden")

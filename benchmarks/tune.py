@@ -248,8 +248,12 @@ def _worker(level: int, args: tuple) -> None:
 
 
 def run_study(url: str, name: str, objective: Objective, settings: dict, trials: int, workers: int = 1,
-              startup: int | None = None, heartbeat_s: int = HEARTBEAT_S, grace_s: int = GRACE_S):
+              startup: int | None = None, heartbeat_s: int = HEARTBEAT_S, grace_s: int = GRACE_S,
+              start_points: tuple = ()):
     """Create (or continue) study ``name`` and run it to ``trials`` done trials with ``workers`` processes.
+
+    ``start_points`` (full points of the space) are queued to run first, each once per study (a point the
+    study already holds, queued or run, is not queued again).
 
     Refuses (``ValueError``) before writing anything when a study of that name has other settings.
     """
@@ -261,6 +265,8 @@ def run_study(url: str, name: str, objective: Objective, settings: dict, trials:
         raise ValueError(conflict)
     study = optuna.create_study(storage=storage, study_name=name, direction="maximize", load_if_exists=True)
     study.set_user_attr("tune", settings)
+    for point in start_points:
+        study.enqueue_trial(point, skip_if_exists=True)
     before = len(study.trials)
     logger.info("study %r in %s: %d trials done of %d", name, url, done_trials(study), trials)
     startup = startup if startup is not None else max(2, min(10, trials // 3))

@@ -211,7 +211,8 @@ class EMOSConfig:
     def __post_init__(self) -> None:
         _check_int("num_parents", self.num_parents, 2)
         _check_int("num_offspring", self.num_offspring, 1)
-        _check_int("pop_size", self.pop_size, self.num_parents + self.num_offspring)
+        # evolution needs its parents and a child in the population; without it (the control) one member is enough
+        _check_int("pop_size", self.pop_size, self.num_parents + self.num_offspring if self.evolution is True else 1)
         _check_rate("recombination_rate", self.recombination_rate)
         _check_rate("base_mutation_rate", self.base_mutation_rate, low_open=True)
         _check_rate("novelty_weight", self.novelty_weight)
