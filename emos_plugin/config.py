@@ -85,7 +85,7 @@ class EMOSConfig:
     thesis's behaviour, and the README's defaults table for the ablation behind each default).
 
     Attributes:
-        pop_size: number of MOPPO policies in the population (>= num_parents + num_offspring).
+        pop_size: number of MOPPO policies in the population (>= num_parents + num_offspring; >= 1 without evolution).
         num_parents: parents of crossover, also the elites kept unchanged (>= 2).
         num_offspring: children created per generation, each replacing one of the weakest
             non-elite members (Algorithm 3 creates 1).

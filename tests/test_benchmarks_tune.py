@@ -304,3 +304,73 @@ def test_a_tiny_real_study_runs_in_two_workers_and_resumes(tmp_path, capsys):
     assert all(t.value > 0 for t in study.trials if t.state.name == "COMPLETE")
     assert f"best: trial {study.best_trial.number}" in capsys.readouterr().out
     assert "[variants.tuned-mo-hopper-2d-v4]" in (tmp_path / "tuned.toml").read_text()
+
+
+# ------------------------------------------------------------------------------------------- start points
+def test_committed_start_points_are_points_of_the_learner_space():
+    from benchmarks.space import LEARNER_SPACE, load_start_points
+
+    space = load_space(LEARNER_SPACE, "moppo-indep")
+    for name in ("halfcheetah", "hopper"):
+        points = load_start_points(CONFIG_DIR / f"tune_start_{name}.toml", space)
+        assert points and all(set(p) == {q.name for q in space} for p in points)
+    zoo = load_start_points(CONFIG_DIR / "tune_start_halfcheetah.toml", space)[0]
+    assert zoo["learning_rate"] == 2.0633e-5 and zoo["update_epochs"] == 20 and zoo["learner.gamma"] == 0.98
+
+
+_POINT = ('[[trial]]\nrecombination_rate = 0.6\n', '[[trial]]\nrecombination_rate = 0.05\n',
+          '[[trial]]\nrecombination_rate = 0.6\nnovelty_k = 3\n', '[[trial]]\n', 'recombination_rate = 0.6\n')
+
+
+@pytest.mark.parametrize("body, needle", [
+    (_POINT[1], "trial 1: recombination_rate = 0.05 lies outside [low, high] = [0.1, 1.0]"),
+    (_POINT[0] + _POINT[2], "trial 2: not a point of the search space (unknown ['novelty_k'])"),
+    (_POINT[3], "trial 1: not a point of the search space (missing ['recombination_rate'])"),
+    (_POINT[4], "expected [[trial]] tables only"),
+    ('[[trial]]\nrecombination_rate = "0.6"\n', "recombination_rate must be a number"),
+])
+def test_bad_start_points_name_the_point_and_the_parameter(tmp_path, body, needle):
+    from benchmarks.space import load_start_points
+
+    path = tmp_path / "start.toml"
+    path.write_text(body)
+    with pytest.raises(ValueError) as err:
+        load_start_points(path, _space(tmp_path))
+    assert needle in str(err.value) and str(path) in str(err.value)
+
+
+def test_a_categorical_start_point_must_be_one_of_the_choices(tmp_path):
+    from benchmarks.space import load_start_points
+
+    space = load_space(_space_file(tmp_path, '[params.protect_updated]\ntype = "categorical"\nchoices = [true, false]\n'))
+    path = tmp_path / "start.toml"
+    path.write_text('[[trial]]\nprotect_updated = 1\n')  # 1 == True in Python, not a choice here
+    with pytest.raises(ValueError, match=r"protect_updated = 1 is not one of its choices \[True, False\]"):
+        load_start_points(path, space)
+    path.write_text('[[trial]]\nprotect_updated = false\n')
+    assert load_start_points(path, space) == [{"protect_updated": False}]
+
+
+def test_start_points_run_first_and_once_per_study(tmp_path, fake_adapter):
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    seen = []
+
+    def run(task, on_eval):
+        seen.append(task.algo.params["recombination_rate"])
+        return run_one(task, on_eval)
+    points = ({"recombination_rate": 0.123}, {"recombination_rate": 0.987})
+    objective = _objective(tmp_path, run_fn=run)
+    tune.run_study(url, "s", objective, _settings(tmp_path), trials=3, start_points=points)
+    assert seen[:2] == [0.123, 0.987] and len(seen) == 3
+    tune.run_study(url, "s", objective, _settings(tmp_path), trials=4, start_points=points)  # resumed
+    study = optuna.load_study(study_name="s", storage=url)
+    values = [t.params["recombination_rate"] for t in study.trials]
+    assert len(values) == 4 and values.count(0.123) == 1 and values.count(0.987) == 1
+
+
+def test_the_control_may_have_one_member_and_emos_needs_its_parents():
+    from benchmarks.config import validate_spec
+
+    validate_spec(resolve_algo("moppo-indep", "m1", {"moppo-indep": {"pop_size": 1}}))
+    with pytest.raises(ValueError, match=r"pop_size must be an integer >= 3; got 2"):
+        validate_spec(resolve_algo("emos", "m1", {"emos": {"pop_size": 2}}))
