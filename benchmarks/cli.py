@@ -273,6 +273,8 @@ def add_tune_parser(sub: argparse._SubParsersAction) -> None:
                    help=f"intermediate evaluations per trial, the pruner's steps (default {DEFAULT_EVAL_POINTS})")
     p.add_argument("--report", action="store_true", help="run no trial: report the study and write its variant")
     p.add_argument("--report-dir", default=None, help="also write trials.md and Optuna's figures there")
+    p.add_argument("--export-top", nargs=2, default=None, metavar=("K", "FILE"),
+                   help="write the K best complete trials as a start-point file (--enqueue of a longer study)")
     p.add_argument("--variant", default=None, help="name of the written runner variant (default: tuned-ENV)")
     p.add_argument("--variant-file", default=None, help="variants file (default: configs/tuned.toml)")
     p.set_defaults(func=cmd_tune)
@@ -297,6 +299,14 @@ def cmd_tune(args: argparse.Namespace) -> int:
     if args.sampler == "grid":
         grid_space(space)
     start_points = load_start_points(args.enqueue, space) if args.enqueue else []
+    top = None
+    if args.export_top:
+        k, top_file = args.export_top
+        if not k.isdigit() or int(k) < 1:
+            raise ValueError(f"--export-top K FILE: K must be an integer >= 1; got {k!r}")
+        if not Path(top_file).parent.is_dir():
+            raise ValueError(f"--export-top K FILE: the folder of {top_file!r} does not exist")
+        top = (int(k), Path(top_file))
     overrides = parse_overrides(args.overrides)
     if set(overrides) - {args.algo}:
         raise ValueError(f"--set of tune fixes the tuned algorithm's base: only {args.algo}.KEY=VALUE; got "
@@ -329,6 +339,9 @@ def cmd_tune(args: argparse.Namespace) -> int:
                                   Path(args.variant_file) if args.variant_file else tune.TUNED_FILE, bases)
         names = " ".join(f"{b}@{variant}" for b in ([bases] if isinstance(bases, str) else bases))
         print(f"\nbest parameters written as --algos {names} to {path}")
+    if top is not None:
+        numbers = tune.write_start_points(study, top[0], top[1], args.storage)
+        print(f"trials {numbers} written as start points to {top[1]}")
     if args.report_dir:
         print(f"report: {tune.write_report(study, Path(args.report_dir))}")
     return 0

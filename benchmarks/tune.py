@@ -385,13 +385,14 @@ def write_report(study, out: Path) -> Path:
 
 
 # -------------------------------------------------------------------------------------- variant file
-def _toml_value(value) -> str:
+def _toml_value(value, exact: bool = False) -> str:
+    """``value`` as TOML; floats to 6 significant digits (``exact``: as stored)."""
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, float):
         if not math.isfinite(value):
             raise ValueError(f"cannot write {value!r} to TOML")
-        return repr(round(value, 6))
+        return repr(value if exact else float(f"{value:.6g}"))
     if isinstance(value, int):
         return str(value)
     if isinstance(value, (list, tuple)):
@@ -423,6 +424,25 @@ def write_variant(study, variant: str, url: str, command: str, path: Path = TUNE
               "# configs/algorithms.toml's [variants]. Re-running a study's report rewrites its block.\n")
     path.write_text(header + "".join(f"\n{blocks[k]}" for k in sorted(blocks)))
     return path
+
+
+def write_start_points(study, k: int, path: Path, url: str) -> list[int]:
+    """The ``k`` best complete trials' parameters as a start-point file (``tune --enqueue``, exact values), e.g.
+    the finalists of a cheap first stage for a longer study; returns their trial numbers."""
+    from optuna.trial import TrialState
+
+    done = sorted((t for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))),
+                  key=lambda t: t.value, reverse=True)[:k]
+    if not done:
+        raise ValueError(f"study {study.study_name!r} has no complete trial to export")
+    lines = [f"# The {len(done)} best complete trials of study {study.study_name!r} in {url}",
+             f"# (settings: {json.dumps({k: v for k, v in study.user_attrs.get('tune', {}).items() if k != 'space'})})",
+             "# as start points of another study: python -m benchmarks tune ... --enqueue THIS_FILE"]
+    for t in done:
+        lines += ["", f"# trial {t.number}: final hypervolume {t.value:.6g}", "[[trial]]"]
+        lines += [f"{json.dumps(name)} = {_toml_value(value, exact=True)}" for name, value in sorted(t.params.items())]
+    path.write_text("\n".join(lines) + "\n")
+    return [t.number for t in done]
 
 
 def read_variant_blocks(path: Path) -> dict[str, str]:

@@ -374,3 +374,28 @@ def test_the_control_may_have_one_member_and_emos_needs_its_parents():
     validate_spec(resolve_algo("moppo-indep", "m1", {"moppo-indep": {"pop_size": 1}}))
     with pytest.raises(ValueError, match=r"pop_size must be an integer >= 3; got 2"):
         validate_spec(resolve_algo("emos", "m1", {"emos": {"pop_size": 2}}))
+
+
+def test_small_floats_keep_their_significant_digits_in_written_variants():
+    assert tune._toml_value(2.0633e-5) == "2.0633e-05" and tune._toml_value(4.0176e-7) == "4.0176e-07"
+    assert tune._toml_value(0.123456789) == "0.123457" and tune._toml_value(0.123456789, exact=True) == "0.123456789"
+
+
+def test_the_best_trials_export_as_start_points_of_another_study(tmp_path, fake_adapter):
+    from benchmarks.space import load_start_points
+
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    study = tune.run_study(url, "cheap", _objective(tmp_path), _settings(tmp_path), trials=4)
+    numbers = tune.write_start_points(study, 2, tmp_path / "top.toml", url)
+    complete = sorted((t for t in study.trials if t.state.name == "COMPLETE"), key=lambda t: -t.value)
+    assert numbers == [t.number for t in complete[:2]]
+    points = load_start_points(tmp_path / "top.toml", _space(tmp_path))
+    assert points == [t.params for t in complete[:2]]  # exact values, the best first
+    seen = []
+
+    def run(task, on_eval):
+        seen.append(task.algo.params["recombination_rate"])
+        return run_one(task, on_eval)
+    tune.run_study(url, "long", _objective(tmp_path, run_fn=run), _settings(tmp_path), trials=2,
+                   start_points=tuple(points))
+    assert seen == [p["recombination_rate"] for p in points]
