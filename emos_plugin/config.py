@@ -143,7 +143,8 @@ class EMOSConfig:
             ``train``), measured on the child's evaluation after its fine-tune, is not lower than with
             the member it replaced, and otherwise restores that member (parameters, optimizer,
             weight, normalizer moments, evaluation; with shared normalizers the restored member is
-            re-evaluated, as the fine-tune moved the statistics, and is judged on its last evaluation).
+            re-evaluated, as the fine-tune moved the statistics, unless ``finetune_updates_statistics``
+            is False; it is judged on its last evaluation).
             A rejected child stays in the archive if it is non-dominated there; its fine-tune steps stay
             counted in the budget.
         replacement: which members a child may replace: "weakest" the least fit non-elite members
@@ -152,6 +153,12 @@ class EMOSConfig:
             with none creates no child.
         child_finetune_iterations: MOPPO iterations (each num_envs x steps_per_iteration env steps,
             counted in the budget) of each child on its weight before it is evaluated, >= 0.
+        finetune_updates_statistics: True (default) lets the children's fine-tune update the shared
+            observation and reward normalizer moments, so every member is re-evaluated after it; False
+            freezes those moments during the fine-tune (``update_running_mean`` off, the moments as
+            before it), so the other members' evaluations stay valid and only the children are
+            re-evaluated (fewer evaluation env steps). No effect with ``member_normalizers=True``
+            (each child's fine-tune moves only its own moments) nor without a fine-tune.
         evolution: run the evolutionary step (default); False trains and evaluates only (the
             independent-MOPPO control, ``PRESETS["independent"]``).
         num_eval_episodes: evaluation episodes per policy and evaluation (>= 1).
@@ -199,6 +206,7 @@ class EMOSConfig:
     crossover_mode: str = "related"
     child_weight: str = "gap"
     child_finetune_iterations: int = 1
+    finetune_updates_statistics: bool = True
     child_acceptance: str = "always"
     replacement: str = "weakest"
     evolution: bool = True
@@ -239,7 +247,8 @@ class EMOSConfig:
         if self.eval_horizon is not None:
             _check_int("eval_horizon", self.eval_horizon, 1)
         for name in ("adaptive_mutation", "adaptive_novelty", "protect_updated", "member_normalizers",
-                     "fresh_starts", "evolution", "deterministic_eval", "budget_counts_evaluations"):
+                     "fresh_starts", "evolution", "deterministic_eval", "budget_counts_evaluations",
+                     "finetune_updates_statistics"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be True or False; got {getattr(self, name)!r}")
         if self.uncertainty_mode == "episodes" and self.num_eval_episodes < 2:

@@ -19,7 +19,7 @@ import numpy as np
 import torch as th
 
 from emos_plugin.evaluation import evaluate_networks
-from emos_plugin.normalization import NormalizerState, ObservationStats
+from emos_plugin.normalization import NormalizerState, ObservationStats, frozen_statistics
 from emos_plugin.seeding import EVAL_SEEDS, SEED_SPACE, TRAIN_SEEDS, derived_seed, iteration_seeds
 from emos_plugin.vecenv import counted_steps
 from emos_plugin.workers import TrainTask, WorkerSpec, eval_tasks, merge_evaluations
@@ -124,17 +124,21 @@ class MemberExecution:
         if self._bar is not None:
             self._bar.update(taken)
 
-    def _train_round(self, members: List[int], iterations: int) -> None:
+    def _train_round(self, members: List[int], iterations: int, *, update_statistics: bool = True) -> None:
         """``iterations`` training iterations of each of ``members`` (Algorithm 1), one :class:`TrainTask` per member
         (run-wide iteration numbers interleaved member by member): run in this process on the members' own
-        learners (:meth:`_run_inline`), or on the worker pool, the members side by side."""
+        learners (:meth:`_run_inline`), or on the worker pool, the members side by side.
+
+        ``update_statistics`` False trains with the normalizer moments frozen (the children's fine-tune with
+        ``finetune_updates_statistics=False``): every member's moments, shared or its own, stay as they were."""
         members = [int(i) for i in members]
         if iterations <= 0 or not members:
             return
         base, n = self.train_iterations, len(members)
         max_iterations = max(1, self.total_timesteps // (self.steps_per_iteration * self.num_envs))
         tasks = [self.members[i].train_task([base + r * n + p for r in range(iterations)], max_iterations,
-                                            self.global_step, self.start_time) for p, i in enumerate(members)]
+                                            self.global_step, self.start_time, update_statistics)
+                 for p, i in enumerate(members)]
         if self._pool is None:
             self._run_inline(tasks)
             return
@@ -162,7 +166,22 @@ class MemberExecution:
                 if task.iterations[r] != self.train_iterations:
                     raise RuntimeError(f"task of member {task.member} is at iteration {task.iterations[r]}, "
                                        f"the run at {self.train_iterations}")
-                self._train_agent(task.member)
+                if task.update_statistics:
+                    self._train_agent(task.member)
+                else:
+                    self._train_frozen(task.member)
+
+    def _train_frozen(self, i: int) -> None:
+        """:meth:`_train_agent` of member ``i`` on the training env with its normalizer moments frozen
+        (:func:`~emos_plugin.normalization.frozen_statistics`, undone also on an exception): the member's moments,
+        its own or the shared ones, are those it started with."""
+        member = self.members[i]
+        if not member.shared:
+            member.normalizer.apply(self.env)
+        with frozen_statistics(self.env):
+            self._train_agent(i)
+        if not member.shared:  # the entry state, written back on leaving the block
+            member.normalizer = NormalizerState.capture(self.env)
 
     def _worker_spec(self) -> WorkerSpec:
         return WorkerSpec(self.env_id, self.seed, self.train_gamma, getattr(self, "experiment_name", "EMOS"),

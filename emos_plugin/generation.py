@@ -154,7 +154,11 @@ class Generation:
 
     def _evolution_phase(self, selected: np.ndarray, batch: int) -> dict:
         """Algorithm 3: evolve, fine-tune the children (``child_finetune_iterations``), evaluate them, accept or
-        restore each (the acceptance step), record each against its parents."""
+        restore each (the acceptance step), record each against its parents.
+
+        With shared normalizer statistics the fine-tune updates them (every member is then re-evaluated), unless
+        ``finetune_updates_statistics`` is False: then they are frozen through it and only the children are
+        evaluated (a restored member keeps its evaluation, taken under the same statistics)."""
         cfg, accept = self.config, self.pipeline.acceptance
         parent_evals = self.evaluations.copy()
         if accept is not None and self.ref_point is None:
@@ -169,9 +173,13 @@ class Generation:
                     "children_dominated_share": self.children_dominated_share()}
         finetune = iterations_within(cfg.child_finetune_iterations, self.total_timesteps - self.budget_used, batch,
                                      len(children))
-        self._train_round(children, finetune)
-        # shared normalizers: the fine-tune moved every member's statistics, so every member is re-evaluated
-        self.evaluate_members(children if cfg.member_normalizers or finetune == 0 else None)
+        # finetune_updates_statistics=False: the shared moments stay frozen through the fine-tune
+        updates = cfg.member_normalizers or cfg.finetune_updates_statistics
+        self._train_round(children, finetune, update_statistics=updates)
+        # shared normalizers updated by the fine-tune moved every member's statistics: every member is re-evaluated;
+        # own or frozen statistics: the other members' evaluations stand, only the children are evaluated
+        moved = finetune > 0 and not cfg.member_normalizers and cfg.finetune_updates_statistics
+        self.evaluate_members(None if moved else children)
         dominated, accepted, restored = [], [], []
         for k, slot in enumerate(children):
             pair = step.parent_pairs[k]
@@ -192,7 +200,7 @@ class Generation:
                                   "evaluation": child_eval.tolist(), "dominated": bool(dom),
                                   "crossover": bool(step.crossover[k]), "finetune_iterations": finetune,
                                   "weight": step.weights[k], "accepted": bool(keep)})
-        if restored and not cfg.member_normalizers and finetune > 0:
+        if restored and moved:
             # the fine-tune moved the shared statistics the restored members' evaluations were taken under
             self.evaluate_members(restored)
         return {"mutation_rate": step.mutation_rates[0], "crossover": int(step.crossover[0]),

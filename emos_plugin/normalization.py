@@ -7,14 +7,17 @@ of :mod:`emos_plugin.vecenv` holds one pooled set of the same moments for all su
 or a single entry for the vector stack), can be swapped into and out of a vector env of either stack (:meth:`NormalizerState.apply`, :meth:`NormalizerState.capture`), and gives the frozen
 observation normalization used to evaluate a policy (:meth:`NormalizerState.obs_stats`) and the
 reward scales that turn a critic's normalized values into raw returns (:meth:`NormalizerState.reward_scale`).
+:func:`frozen_statistics` trains on an env whose moments stay as they are (the children's fine-tune with
+``finetune_updates_statistics=False``).
 EMOS, evaluation, persistence and inference all use this module; it imports none of them.
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any, Iterator, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -192,3 +195,38 @@ class NormalizerState:
                                     "count": float(r["count"]), "discounted_reward": _arr(r["discounted_reward"]),
                                     "epsilon": float(r["epsilon"])} for r in s["reward"]]})
         return cls(out)
+
+
+def normalizer_wrappers(vector_env: gym.vector.VectorEnv) -> list:
+    """Every wrapper of ``vector_env`` (either stack) that keeps running moments, each with an ``update_running_mean``
+    flag: per sub-env its NormalizeObservation and MONormalizeReward wrappers, or the two vector-level normalizers."""
+    vec = vector_wrappers(vector_env)
+    if vec is not None:
+        return list(vec)
+    out: list = []
+    for env in vector_env.envs:
+        obs_n, rew_n = _wrappers(env)
+        out += [obs_n, *rew_n]
+    return out
+
+
+@contextlib.contextmanager
+def frozen_statistics(vector_env: gym.vector.VectorEnv) -> Iterator[NormalizerState]:
+    """Within the block ``vector_env``'s normalizers normalize with their moments but do not update them
+    (``update_running_mean = False`` on each); yields the :class:`NormalizerState` captured on entry.
+
+    On leaving the block, also by an exception, every flag gets its value of before and the entry state is
+    written back (the running discounted returns too, which step on while frozen), so the env's
+    :class:`NormalizerState` is the one it had on entry.
+    """
+    wrappers = normalizer_wrappers(vector_env)
+    flags = [bool(w.update_running_mean) for w in wrappers]
+    state = NormalizerState.capture(vector_env)
+    try:
+        for w in wrappers:
+            w.update_running_mean = False
+        yield state
+    finally:
+        for w, flag in zip(wrappers, flags):
+            w.update_running_mean = flag
+        state.apply(vector_env)

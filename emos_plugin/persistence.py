@@ -42,6 +42,8 @@ Run = Any  # an emos_plugin.emos.EMOS (or a subclass): only load_checkpoint buil
 # Constructor arguments (learner fields as learner.NAME) whose change makes a checkpoint unusable for a run.
 _STRUCTURAL = ("env_id", "pop_size", "learner.num_envs", "learner.actor_hidden", "learner.critic_hidden",
                "learner.steps_per_iteration")
+# EMOS configuration fields younger than some checkpoints, with the value a run without them had (its behaviour).
+_ADDED_CONFIG = {"finetune_updates_statistics": True}
 
 
 # --------------------------------------------------------------------------- training env statistics
@@ -153,6 +155,13 @@ def member_obs_stats(ckpt: dict) -> list[ObservationStats]:
     return [learner.obs_stats(n) for n in member_normalizer_states(ckpt)]
 
 
+def saved_config(ckpt: dict) -> dict:
+    """A checkpoint's EMOS configuration (``emos_config``), the fields younger than the file filled with the value
+    its run had (``_ADDED_CONFIG``: e.g. ``finetune_updates_statistics`` True), so an older file still fits."""
+    saved = ckpt.get("emos_config") if isinstance(ckpt.get("emos_config"), dict) else {}
+    return {**_ADDED_CONFIG, **saved}
+
+
 def run_differences(ckpt: dict, init: dict, config: Optional[dict], preset: Optional[str]) -> list[str]:
     """What differs between a checkpoint's run and a run of constructor arguments ``init`` (in the form of
     :func:`comparable_args`: the learner's fields as ``learner.FIELD``; only its keys are
@@ -167,7 +176,7 @@ def run_differences(ckpt: dict, init: dict, config: Optional[dict], preset: Opti
     if preset is not None and ckpt.get("preset", "thesis") != preset:
         out.append(f"preset {ckpt.get('preset', 'thesis')!r} -> {preset!r}")
     if config is not None:
-        saved = ckpt.get("emos_config") if isinstance(ckpt.get("emos_config"), dict) else {}
+        saved = saved_config(ckpt)
         out += [f"emos_config.{k} {saved.get(k)!r} -> {config.get(k)!r}" for k in sorted(set(saved) | set(config))
                 if saved.get(k) != config.get(k)]
     return out
@@ -201,7 +210,7 @@ def check_fits(reference: dict, ckpt: dict, allow_changes: bool = False) -> None
         raise CheckpointError("checkpoint does not fit this EMOS instance: " +
                               ", ".join(f"{k}={theirs.get(k)!r} (run: {mine.get(k)!r})" for k in bad))
     older = isinstance(ckpt.get("format_version"), int) and ckpt["format_version"] < FORMAT_VERSION
-    check_structure(reference, ckpt, allow_missing=older)
+    check_structure(reference, {**ckpt, "emos_config": saved_config(ckpt)}, allow_missing=older)
     # a fresh run has no archive to compare with; its networks have the members' architecture
     for i, entry in enumerate(ckpt["archive"]):
         check_structure({"network": reference["members"][0]["network"]}, entry, f"archive[{i}]")
@@ -229,7 +238,7 @@ def load_checkpoint(path: PathLike, cls: type, allow_unsealed: bool = False, **o
         if not isinstance(ckpt.get(key), dict):
             raise CheckpointError(f"checkpoint key {key} is missing or not a dict")
     known = {f.name for f in dataclasses.fields(EMOSConfig)}
-    config = {k: v for k, v in ckpt["emos_config"].items() if k in known and k != "pop_size"}
+    config = {k: v for k, v in saved_config(ckpt).items() if k in known and k != "pop_size"}
     dropped = set(ckpt["emos_config"]) - known
     if dropped:
         logger.warning("ignoring EMOS parameters unknown to this version: %s", sorted(dropped))

@@ -185,12 +185,15 @@ class Member:
         self.root = source.root
 
     # ------------------------------------------------------------------ worker tasks
-    def train_task(self, iterations: list[int], max_iterations: int, global_step: int, start_time: float) -> TrainTask:
-        """The member's training iterations as a worker task (tensors and plain values)."""
+    def train_task(self, iterations: list[int], max_iterations: int, global_step: int, start_time: float,
+                   update_statistics: bool = True) -> TrainTask:
+        """The member's training iterations as a worker task (tensors and plain values); ``update_statistics`` False
+        trains with its normalizer moments frozen."""
         a = self.learner
         return TrainTask(self.index, a.networks.state_dict(), a.optimizer.state_dict(),
                          np.asarray(a.np_weights, dtype=np.float32), self.normalizer.to_list(), iterations,
-                         max_iterations, global_step, start_time, a.np_random.bit_generator.state)
+                         max_iterations, global_step, start_time, a.np_random.bit_generator.state,
+                         bool(update_statistics))
 
     def take_result(self, result: TrainResult, global_step: int) -> None:
         """Load a worker's :class:`TrainResult` of this member (network, optimizer, normalizer moments, generator)."""

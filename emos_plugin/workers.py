@@ -33,7 +33,7 @@ import torch as th
 
 from emos_plugin import lifecycle
 from emos_plugin.evaluation import evaluate_networks
-from emos_plugin.normalization import NormalizerState, ObservationStats
+from emos_plugin.normalization import NormalizerState, ObservationStats, frozen_statistics
 from emos_plugin.seeding import TRAIN_SEEDS, derived_seed, iteration_seeds, stream_seed
 from emos_plugin.vecenv import EnvStepCounter, counted_steps, make_training_env  # noqa: F401 (re-exported)
 
@@ -61,6 +61,7 @@ class TrainTask:
     global_step: int = 0
     start_time: float = 0.0
     rng_state: Optional[dict] = None  # the member's learner generator (minibatch order); None: derived from (seed, member)
+    update_statistics: bool = True  # False: the normalizer moments stay frozen during the task
 
 
 @dataclass
@@ -160,7 +161,8 @@ class MemberWorker:
             agent.np_random.bit_generator.state = task.rng_state
         before = counted_steps(self.env)
         rows: Optional[list] = [] if spec.log else None
-        with _captured_wandb(rows), contextlib.redirect_stdout(io.StringIO()):  # MOPPO.train prints its SPS
+        frozen = contextlib.nullcontext() if task.update_statistics else frozen_statistics(self.env)
+        with _captured_wandb(rows), contextlib.redirect_stdout(io.StringIO()), frozen:  # MOPPO.train prints its SPS
             for k in task.iterations:
                 agent.global_step = task.global_step + counted_steps(self.env) - before
                 if spec.seed is None:

@@ -107,11 +107,11 @@ def arm(point: KillPoint, action: Callable[[], None]) -> Callable[[], None]:
         finally:
             state["evolving"] = False
 
-    def _train_round(self, members, iterations):
+    def _train_round(self, members, iterations, **kwargs):
         phase = "finetune" if state["evolving"] else "update"
         if iterations > 0 and len(members) and at(self, phase):
-            return step(phase, lambda: originals["_train_round"](self, members, iterations))
-        return originals["_train_round"](self, members, iterations)
+            return step(phase, lambda: originals["_train_round"](self, members, iterations, **kwargs))
+        return originals["_train_round"](self, members, iterations, **kwargs)
 
     def _train_agent(self, i):
         out = originals["_train_agent"](self, i)

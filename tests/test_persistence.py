@@ -191,3 +191,23 @@ def test_checkpoints_are_written_and_checked_from_payloads_alone(tmp_path, train
     smaller = dict(again, members=again["members"][:2], init_args={**again["init_args"], "pop_size": 2})
     with pytest.raises(P.CheckpointError, match="pop_size=2 .run: 3."):
         P.check_fits(reference, smaller)
+
+
+def test_a_checkpoint_without_finetune_updates_statistics_loads_and_resumes_as_true(tmp_path, saved):
+    # files written before the field existed ran with the fine-tune updating the statistics (True)
+    ckpt = P.read_checkpoint(saved)
+    assert ckpt["emos_config"]["finetune_updates_statistics"] is True
+    del ckpt["emos_config"]["finetune_updates_statistics"]
+    older = P.save_checkpoint(ckpt, tmp_path / "older.pt")
+    loaded = EMOS.load(older)
+    assert loaded.config.finetune_updates_statistics is True
+    assert loaded.global_step > 0 and np.array_equal(loaded.evaluations, P._np(ckpt["evaluations"]))
+    assert P.run_differences(P.read_checkpoint(older), {}, loaded.config.to_dict(), loaded.preset) == []
+    # resuming it: the default run fits; a run with the option off is a different run, refused naming the field
+    lean = EMOS("mo-hopper-2d-v4", **{**KW, "finetune_updates_statistics": False})
+    with pytest.raises(P.CheckpointError, match=r"emos_config\.finetune_updates_statistics True -> False"):
+        lean.train(budget(lean, 3), ref_point=REF, resume=older)
+    assert lean.global_step == 0
+    same = EMOS("mo-hopper-2d-v4", **KW)
+    same.load_state_dict(P.read_checkpoint(older))  # the structure and settings checks of a resume
+    assert same.global_step == loaded.global_step and same.config.finetune_updates_statistics is True
