@@ -33,7 +33,8 @@ SAME_TRAINING = {THESIS: "MOPPO-indep[thesis-training]", "EMOS[shared-norm]": "M
                  "EMOS[member-norm]": "MOPPO-indep[member-training]",
                  "EMOS[eval-budget]": "MOPPO-indep[eval-budget-training]",
                  "EMOS[eval-budget-2ep]": "MOPPO-indep[eval-budget-2ep-training]",
-                 "EMOS[eval-budget-member]": "MOPPO-indep[eval-budget-member-training]"}
+                 "EMOS[eval-budget-member]": "MOPPO-indep[eval-budget-member-training]",
+                 "EMOS[lean-eval-charged]": "MOPPO-indep[eval-budget-training]"}
 PROTOCOL = "frozen-obs"
 
 

@@ -50,6 +50,21 @@ def test_resolution_order_defaults_preset_variant_override():
     assert resolve_algo("pgmorl").params["warmup_iterations"] == 80  # morl-baselines' default without preset
 
 
+@pytest.mark.parametrize("variant, charged", [("lean-eval", False), ("lean-eval-charged", True)])
+def test_the_lean_evaluation_variants_reach_emos_on_the_m1_schedule(variant, charged):
+    from emos_plugin import EMOS
+
+    spec, m1 = resolve_algo(f"emos@{variant}", "m1"), resolve_algo("emos", "m1")
+    assert spec.label == f"EMOS[{variant}]"
+    lean = EMOS("mo-halfcheetah-v4", seed=0, log=False, progress_bar=False, **spec.params).config.to_dict()
+    default = EMOS("mo-halfcheetah-v4", seed=0, log=False, progress_bar=False, **m1.params).config.to_dict()
+    changed = {k: v for k, v in lean.items() if default[k] != v}
+    assert changed == {"finetune_updates_statistics": False, "eval_horizon": 600,
+                       **({"budget_counts_evaluations": True} if charged else {})}
+    with pytest.raises(ValueError, match="variant 'lean-eval' is defined for another base algorithm than 'pgmorl'"):
+        resolve_algo("pgmorl@lean-eval")
+
+
 def test_env_protocol_presets():
     p = resolve_env("mo-hopper-2d-v4")
     assert p.ref_point == (-100.0, -100.0) and p.gamma == 0.99 and p.num_episodes == 5
