@@ -34,7 +34,8 @@ SAME_TRAINING = {THESIS: "MOPPO-indep[thesis-training]", "EMOS[shared-norm]": "M
                  "EMOS[eval-budget]": "MOPPO-indep[eval-budget-training]",
                  "EMOS[eval-budget-2ep]": "MOPPO-indep[eval-budget-2ep-training]",
                  "EMOS[eval-budget-member]": "MOPPO-indep[eval-budget-member-training]",
-                 "EMOS[lean-eval-charged]": "MOPPO-indep[eval-budget-training]"}
+                 "EMOS[lean-eval-charged]": "MOPPO-indep[eval-budget-training]",
+                 "EMOS[lean-eval-3ep-charged]": "MOPPO-indep[lean-eval-3ep-charged]"}
 PROTOCOL = "frozen-obs"
 
 
