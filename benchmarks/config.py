@@ -256,12 +256,14 @@ def _check_moppo_values(spec: AlgoSpec) -> None:
     value = {k: spec.params.get(k, defaults.get(k)) for k in ("num_envs", "steps_per_iteration", "num_minibatches")}
     try:
         if _SAME_KEYS_AS.get(spec.algo, spec.algo) == "emos":
-            from emos_plugin.learner import LEGACY_ARGS, learner_for
+            from emos_plugin.learner import LEGACY_ARGS, check_stack_learner, learner_for
 
             config_keys = {f.name for f in fields(EMOSConfig)}
-            preset_config(spec.params.get("preset") or "default", spec.params.get("pop_size", defaults["pop_size"]),
-                          **{k: v for k, v in spec.params.items() if k in config_keys and k != "pop_size"})
-            learner_for("", spec.params.get("learner"), **{k: spec.params.get(k) for k in LEGACY_ARGS})
+            config = preset_config(spec.params.get("preset") or "default",
+                                   spec.params.get("pop_size", defaults["pop_size"]),
+                                   **{k: v for k, v in spec.params.items() if k in config_keys and k != "pop_size"})
+            check_stack_learner(config.env_stack, learner_for("", spec.params.get("learner"),
+                                                              **{k: spec.params.get(k) for k in LEGACY_ARGS}))
         else:
             check_moppo_batch(**value)
     except (TypeError, ValueError) as err:

@@ -24,6 +24,7 @@ logger = logging.getLogger(__name__)
 THESIS_DIR = Path(__file__).resolve().parents[2] / "shared" / "reference" / "thesis-curves"
 CURVE_METRICS = {"hypervolume": ("HV", "hypervolume"), "eum": ("EUM", "EUM"), "sparsity": ("sparsity", "sparsity")}
 THESIS_ALGOS = {"EMOS": "emos", "PGMORL": "pgmorl", "CAPQL": "capql"}
+EMOS_ALGOS = ("emos", "moppo-indep")  # the algorithms whose records store EMOS's configuration
 THESIS_COLUMN = {"hypervolume": "eval/hypervolume", "eum": "eval/eum", "sparsity": "eval/sparsity"}
 
 
@@ -109,13 +110,19 @@ def check_same_configuration(records: list[dict]) -> None:
 
     Compares ``algo_summary["config"]`` (EMOS's resolved :class:`~emos_plugin.EMOSConfig`, in records since
     it was recorded) of the records of each (label, env, budget), on the keys both have: e.g. the same
-    label before and after a default changed. Raises ``ValueError`` naming the label, the key and the values.
+    label before and after a default changed. A field an EMOS record predates (or every field, for a record
+    of EMOS or its control without a stored config) counts as what that code ran
+    (:func:`emos_plugin.config.recorded_config`: env_stack "per-env"), so records of the per-env default are
+    not merged with those of the vector one. Raises ``ValueError`` naming the label, the key and the values.
     """
+    from emos_plugin.config import recorded_config
+
     seen: dict[tuple, tuple[dict, str]] = {}
     for r in records:
         config = (r.get("algo_summary") or {}).get("config")
-        if not config:
+        if not config and (r["task"].get("algo") or {}).get("algo") not in EMOS_ALGOS:
             continue
+        config = recorded_config(config or {})
         t = r["task"]
         key, rid = (t["label"], t["env"]["env_id"], t["budget_tag"]), r.get("run_id", t.get("run_id", "?"))
         if key not in seen:

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from emos_plugin.cliargs import join_negative_values, number_list
-from emos_plugin.config import DEFAULT_GAMMA, PRESETS
+from emos_plugin.config import DEFAULT_GAMMA, ENV_STACKS, PRESETS
 
 logger = logging.getLogger("emos_plugin")
 
@@ -54,6 +54,9 @@ def add_train_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--member-normalizers", action=argparse.BooleanOptionalAction, default=None,
                    help="each member owns its normalizer statistics (needed for --workers > 1), or all share one "
                         "set (default: the preset's; the README's defaults table)")
+    p.add_argument("--env-stack", choices=list(ENV_STACKS), default=None,
+                   help="training env stack: vector (one vector-level normalization) or per-env (MOPPO's wrappers "
+                        "on every sub-env, as PGMORL) (default: the preset's; the README's defaults table)")
     again = p.add_mutually_exclusive_group()
     again.add_argument("--resume", action="store_true",
                        help="continue from --checkpoint-dir/latest.pt if it exists (same arguments as the first run: "
@@ -97,7 +100,8 @@ def check_checkpoint_dir(folder: Path, env: str, resume: bool, overwrite: bool,
 
 def _config_overrides(args: argparse.Namespace) -> dict:
     """EMOSConfig fields set on the command line (None: the preset's value)."""
-    return {} if args.member_normalizers is None else {"member_normalizers": args.member_normalizers}
+    given = {"member_normalizers": args.member_normalizers, "env_stack": getattr(args, "env_stack", None)}
+    return {k: v for k, v in given.items() if v is not None}
 
 
 def cmd_train(args: argparse.Namespace) -> int:

@@ -56,10 +56,11 @@ def check_resume(ckpt: dict, args: argparse.Namespace, config: dict, allow_chang
     --preset, the EMOS configuration ``config`` (e.g. --member-normalizers), --gamma,
     --warmup-iterations, --evolutionary-iterations or of any learner setting (a checkpoint of an API run with
     another learner) is refused unless ``allow_changes``
-    (--allow-config-change); the library logs the changes when it restores the checkpoint.
+    (--allow-config-change); the library logs the changes when it restores the checkpoint. Another
+    --env-stack than the checkpoint's (``"per-env"`` for one written without the entry) is always refused.
     """
     from emos_plugin.learner import learner_for
-    from emos_plugin.persistence import comparable_args, refuse_or_log_differences, run_differences
+    from emos_plugin.persistence import check_env_stack, comparable_args, refuse_or_log_differences, run_differences
 
     saved = comparable_args(ckpt["init_args"]) if isinstance(ckpt.get("init_args"), dict) else {}
     sizes = {"pop_size": ("--pop-size", args.pop_size), "learner.num_envs": ("--num-envs", args.num_envs),
@@ -73,6 +74,7 @@ def check_resume(ckpt: dict, args: argparse.Namespace, config: dict, allow_chang
     learner = learner_for(args.env, None, num_envs=args.num_envs, steps_per_iteration=args.steps_per_iteration)
     init.update({f"learner.{k}": v for k, v in learner.to_dict().items()})
     try:
+        check_env_stack(ckpt, config["env_stack"])  # not allowed even with --allow-config-change
         refuse_or_log_differences(run_differences(ckpt, init, config, args.preset), allow_changes)
     except ValueError as err:
         raise ValueError(f"--resume: {err}") from None

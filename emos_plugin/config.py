@@ -18,6 +18,10 @@ DEFAULT_GAMMA = 0.99  # discount factor of EMOS() and `emos train` (the benchmar
 CHILD_ACCEPTANCES = ("always", "hypervolume")
 REPLACEMENTS = ("weakest", "dominated")
 ENV_STACKS = ("per-env", "vector")  # emos_plugin.vecenv.ENV_STACKS
+DEFAULT_ENV_STACK = "vector"  # EMOSConfig's, the workers' and the learner envs' default training stack
+# What a run ran for a field its stored configuration (checkpoint, benchmark record) lacks because it was written
+# before the field existed: the only stack and the full-length evaluations of that code. Not the current defaults.
+UNRECORDED_VALUES: dict[str, Any] = {"env_stack": "per-env", "eval_horizon": None}
 
 
 def _check_rate(name: str, value: float, *, low_open: bool = False) -> None:
@@ -167,9 +171,10 @@ class EMOSConfig:
             then misses at most gamma^H r_max / (1 - gamma) per objective, r_max the largest reward
             magnitude: ``emos_plugin.evaluation.truncation_horizon``). Final benchmark evaluations
             stay full length.
-        env_stack: the members' training env stack: "per-env" (default: MOPPO's wrappers on every
-            sub-env, moments per sub-env) or "vector" (``emos_plugin.vecenv.make_vector_env``: one
-            vector-level normalization updated on the whole batch, moments pooled over sub-envs).
+        env_stack: the members' training env stack: "vector" (default; ``emos_plugin.vecenv.make_vector_env``:
+            one vector-level normalization updated on the whole batch, moments pooled over sub-envs) or
+            "per-env" (MOPPO's wrappers on every sub-env, moments per sub-env, as PGMORL; preset "thesis",
+            and every run stored without the field: :func:`recorded_config`).
     """
 
     pop_size: int = 4
@@ -206,7 +211,7 @@ class EMOSConfig:
     budget_counts_evaluations: bool = False
     deterministic_eval: bool = True
     eval_horizon: Optional[int] = None
-    env_stack: str = "per-env"
+    env_stack: str = DEFAULT_ENV_STACK
 
     def __post_init__(self) -> None:
         _check_int("num_parents", self.num_parents, 2)
@@ -250,19 +255,27 @@ class EMOSConfig:
         return asdict(self)
 
 
+def recorded_config(stored: dict[str, Any]) -> dict[str, Any]:
+    """A stored configuration (a checkpoint's ``emos_config``, a record's resolved config) with the fields it
+    lacks, because it was written before they existed, set to what that run ran (``UNRECORDED_VALUES``;
+    e.g. ``env_stack`` "per-env", not today's default). A new dict; the stored values win."""
+    return {**UNRECORDED_VALUES, **stored}
+
+
 # Named configurations. "default" is EMOSConfig's defaults. "thesis" is the thesis's operators and
 # Table 6.1 (shared normalizers, MOPPO's fixed reset seed, raw regret from the reference point,
 # random update weights, crossover of any parents, children on the replaced member's weight, no
 # fine-tune, the child replaces the argmin of the fitness over P outside the parents as Algorithm 3
 # writes it, even a member just updated), with the thesis code's bugs fixed (offspring are inserted,
-# evaluation uses the training statistics).
+# evaluation uses the training statistics), on MOPPO's per-env stack as PGMORL builds it.
 # "independent" is the scientific control: the default's training (shared normalizers, fresh starts,
-# own weights) of every member in turn, without selection or evolution.
+# own weights, the default's env stack) of every member in turn, without selection or evolution.
 PRESETS: dict[str, dict[str, Any]] = {
     "default": {},
     "thesis": {"regret_reference": "ref_point", "selection_scale": "raw", "weight_strategy": "random",
                "member_normalizers": False, "fresh_starts": False, "crossover_mode": "any",
-               "child_weight": "slot", "child_finetune_iterations": 0, "protect_updated": False},
+               "child_weight": "slot", "child_finetune_iterations": 0, "protect_updated": False,
+               "env_stack": "per-env"},
     "independent": {"evolution": False, "weight_strategy": "keep", "child_finetune_iterations": 0,
                     "num_updates": "pop_size"},
 }

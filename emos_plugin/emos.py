@@ -21,7 +21,8 @@ from emos_plugin.arguments import check_emos_kwargs, check_run, check_schedule
 from emos_plugin.config import DEFAULT_GAMMA, budget_schedule, preset_config, warmup_steps
 from emos_plugin.execution import MemberExecution
 from emos_plugin.generation import EvolutionStep, Generation  # noqa: F401 (EvolutionStep re-exported)
-from emos_plugin.learner import LearnerConfig, LearnerNet, build_learner, configure_env, learner_for
+from emos_plugin.learner import (LearnerConfig, LearnerNet, build_learner, check_stack_learner, configure_env,
+                                 learner_for)
 from emos_plugin.learner_protocol import Learner
 from emos_plugin.normalization import NormalizerState
 from emos_plugin.population import ArchivedPolicy, Member, stacked
@@ -148,6 +149,7 @@ class EMOS(Generation, MemberExecution, RunLogging, RunState, PGMORL):
             num_minibatches=num_minibatches, update_epochs=update_epochs, learning_rate=learning_rate,
             anneal_lr=anneal_lr, clip_coef=clip_coef, ent_coef=ent_coef, vf_coef=vf_coef, clip_vloss=clip_vloss,
             max_grad_norm=max_grad_norm, norm_adv=norm_adv, target_kl=target_kl, gae=gae, gae_lambda=gae_lambda)
+        check_stack_learner(self.config.env_stack, self.learner)  # before any env or wandb run exists
         self._schedule_given = (warmup_iterations, evolutionary_iterations)
         self._eval_gamma = float(gamma)
         lrn = self.learner

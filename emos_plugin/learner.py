@@ -32,7 +32,7 @@ from morl_baselines.single_policy.ser import mo_ppo
 from morl_baselines.single_policy.ser.mo_ppo import MOPPO, MOPPONet
 from torch import nn
 
-from emos_plugin.config import check_moppo_batch
+from emos_plugin.config import DEFAULT_ENV_STACK, check_moppo_batch
 from emos_plugin.normalization import NormalizerState, ObservationStats
 
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
@@ -305,6 +305,17 @@ def annealed_lr(learning_rate: float, iteration: int, max_iterations: int, floor
 
 
 # ---------------------------------------------------------------------------------------- env, network, learner
+def check_stack_learner(stack: str, learner: LearnerConfig) -> None:
+    """Refuse a learner whose normalization or clipping the training env ``stack`` cannot apply: the vector-level
+    stack trains with the default ones (``ValueError`` naming the fields and the per-env stack that takes them)."""
+    d = LearnerConfig()
+    changed = [f for f in ("normalize_obs", "normalize_reward", "obs_clip", "reward_clip")
+               if getattr(learner, f) != getattr(d, f)]
+    if stack == "vector" and changed:
+        raise ValueError(f"env_stack='vector' (the default) trains with the default normalization and clipping; "
+                         f"learner fields {changed} must keep their defaults there, or use env_stack='per-env'")
+
+
 def configure_env(vector_env: gym.vector.VectorEnv, learner: LearnerConfig) -> gym.vector.VectorEnv:
     """Set the normalization and clipping of MOPPO's training wrappers (``make_env``) to ``learner``'s, in place.
 
@@ -316,11 +327,7 @@ def configure_env(vector_env: gym.vector.VectorEnv, learner: LearnerConfig) -> g
 
     d = LearnerConfig()
     if not hasattr(vector_env, "envs"):  # the vector-level stack (emos_plugin.vecenv): its own normalizers
-        changed = [f for f in ("normalize_obs", "normalize_reward", "obs_clip", "reward_clip")
-                   if getattr(learner, f) != getattr(d, f)]
-        if changed:
-            raise ValueError(f"env_stack='vector' trains with the default normalization and clipping; "
-                             f"learner fields {changed} must keep their defaults there")
+        check_stack_learner("vector", learner)
         return vector_env
     for env in vector_env.envs:
         while isinstance(env, gym.Wrapper):
@@ -340,10 +347,10 @@ def configure_env(vector_env: gym.vector.VectorEnv, learner: LearnerConfig) -> g
 
 
 def make_learner_env(env_id: str, seed: Optional[int], learner: LearnerConfig, gamma: float,
-                     run_name: str = "EMOS", stack: str = "per-env") -> gym.vector.VectorEnv:
-    """A member's training vector env at the training ``gamma``: ``stack`` "per-env" is PGMORL's (morl-baselines'
-    ``make_env`` per sub-env, seeds seed + i, or i without a seed), "vector" the vector-level stack of
-    :mod:`emos_plugin.vecenv`; real env steps counted, configured by :func:`configure_env`."""
+                     run_name: str = "EMOS", stack: str = DEFAULT_ENV_STACK) -> gym.vector.VectorEnv:
+    """A member's training vector env at the training ``gamma``: ``stack`` "vector" (default) the vector-level stack
+    of :mod:`emos_plugin.vecenv`, "per-env" PGMORL's (morl-baselines' ``make_env`` per sub-env, seeds seed + i, or i
+    without a seed); real env steps counted, configured by :func:`configure_env`."""
     from emos_plugin.vecenv import make_training_env
 
     return configure_env(make_training_env(stack, env_id, learner.num_envs, seed, gamma, run_name), learner)

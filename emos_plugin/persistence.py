@@ -33,6 +33,7 @@ from emos_plugin.checkpoint_files import (  # noqa: F401 (the file layer, re-exp
     CHECKPOINT_FORMAT, FORMAT_VERSION, LATEST, SEAL_KEY, SEAL_VERSION, CheckpointError, PathLike,
     UnsafeCheckpointError, _kind, _np, _plain, atomic_torch_save, check_structure, describe_checkpoint,
     package_versions, read_checkpoint, remove_stale_temporaries, resolve_checkpoint, seal, verify_seal)
+from emos_plugin.config import recorded_config
 from emos_plugin.learner import LearnerConfig, LearnerNet, split_legacy
 from emos_plugin.normalization import NormalizerState, ObservationStats
 
@@ -167,10 +168,27 @@ def run_differences(ckpt: dict, init: dict, config: Optional[dict], preset: Opti
     if preset is not None and ckpt.get("preset", "thesis") != preset:
         out.append(f"preset {ckpt.get('preset', 'thesis')!r} -> {preset!r}")
     if config is not None:
-        saved = ckpt.get("emos_config") if isinstance(ckpt.get("emos_config"), dict) else {}
+        saved = recorded_config(ckpt["emos_config"]) if isinstance(ckpt.get("emos_config"), dict) else {}
         out += [f"emos_config.{k} {saved.get(k)!r} -> {config.get(k)!r}" for k in sorted(set(saved) | set(config))
                 if saved.get(k) != config.get(k)]
     return out
+
+
+def check_env_stack(ckpt: dict, stack: str) -> None:
+    """Refuse to continue a checkpoint on another training env stack than its own, even with changes allowed:
+    its normalizer moments (one set per sub-env, or one pooled set) do not carry over. A checkpoint written
+    without an ``env_stack`` entry ran "per-env" (:func:`~emos_plugin.config.recorded_config`).
+
+    Raises :class:`CheckpointError` naming both stacks and the setting that resumes the checkpoint.
+    """
+    saved = recorded_config(ckpt["emos_config"] if isinstance(ckpt.get("emos_config"), dict) else {})["env_stack"]
+    if saved != stack:
+        why = (" (checkpoints without an env_stack entry, and those of runs started with the default before 'vector' "
+               "became it, are 'per-env')" if saved == "per-env" else "")
+        raise CheckpointError(
+            f"the checkpoint trained on env_stack {saved!r}, this run on {stack!r}{why}; its normalizer moments do "
+            f"not carry over to another stack, so this change cannot be allowed: resume it with env_stack={saved!r} "
+            f"(emos train --env-stack {saved})")
 
 
 def refuse_or_log_differences(differences: list[str], allow_changes: bool) -> None:
@@ -186,8 +204,9 @@ def refuse_or_log_differences(differences: list[str], allow_changes: bool) -> No
 
 
 def check_fits(reference: dict, ckpt: dict, allow_changes: bool = False) -> None:
-    """A checkpoint payload fits the run whose own payload is ``reference``: the same sizes, every key and shape of
-    it (:func:`check_structure`) and (unless ``allow_changes``) the same settings (:func:`run_differences` finds none).
+    """A checkpoint payload fits the run whose own payload is ``reference``: the same sizes and training env stack
+    (:func:`check_env_stack`, even with ``allow_changes``), every key and shape of it (:func:`check_structure`) and
+    (unless ``allow_changes``) the same settings (:func:`run_differences` finds none).
 
     Raises :class:`CheckpointError` naming the argument or key that differs.
     """
@@ -195,11 +214,13 @@ def check_fits(reference: dict, ckpt: dict, allow_changes: bool = False) -> None
         if not isinstance(ckpt.get(key), dict):
             raise CheckpointError(f"checkpoint key {key} is missing" if key not in ckpt else
                                   f"checkpoint key {key}: expected a dict, found {_kind(ckpt[key])}")
+    ckpt = {**ckpt, "emos_config": recorded_config(ckpt["emos_config"])}  # fields it predates: what it ran
     mine, theirs = comparable_args(reference["init_args"]), comparable_args(ckpt["init_args"])
     bad = [k for k in _STRUCTURAL if mine.get(k) != theirs.get(k)]
     if bad:
         raise CheckpointError("checkpoint does not fit this EMOS instance: " +
                               ", ".join(f"{k}={theirs.get(k)!r} (run: {mine.get(k)!r})" for k in bad))
+    check_env_stack(ckpt, reference["emos_config"]["env_stack"])  # the stacks' moments differ in structure
     older = isinstance(ckpt.get("format_version"), int) and ckpt["format_version"] < FORMAT_VERSION
     check_structure(reference, ckpt, allow_missing=older)
     # a fresh run has no archive to compare with; its networks have the members' architecture
@@ -229,7 +250,8 @@ def load_checkpoint(path: PathLike, cls: type, allow_unsealed: bool = False, **o
         if not isinstance(ckpt.get(key), dict):
             raise CheckpointError(f"checkpoint key {key} is missing or not a dict")
     known = {f.name for f in dataclasses.fields(EMOSConfig)}
-    config = {k: v for k, v in ckpt["emos_config"].items() if k in known and k != "pop_size"}
+    # a field the checkpoint predates is set to what its run ran (env_stack "per-env"), not to today's default
+    config = {k: v for k, v in recorded_config(ckpt["emos_config"]).items() if k in known and k != "pop_size"}
     dropped = set(ckpt["emos_config"]) - known
     if dropped:
         logger.warning("ignoring EMOS parameters unknown to this version: %s", sorted(dropped))

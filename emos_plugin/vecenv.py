@@ -12,7 +12,8 @@ vector wrappers that act once per vector step on the whole (num_envs, ...) batch
 (:class:`MONormalizeRewardVector`, the piece gymnasium and MO-Gymnasium lack) and MO-Gymnasium's
 vector ``MORecordEpisodeStatistics`` (the ``info["episode"]`` MOPPO logs from). Its moments are one
 pooled set over the sub-environments (as SB3's ``VecNormalize``), not one set per sub-env: a change
-of the learner's normalization, selectable, not the default.
+of the learner's normalization, and EMOS's default (``EMOSConfig.env_stack``; preset "thesis" keeps
+``"per-env"``).
 
 Real env steps are counted in both stacks (:class:`EnvStepCounter`, :class:`VectorStepCounter`,
 :func:`counted_steps`). This module imports nothing from emos_plugin.

@@ -32,6 +32,7 @@ import numpy as np
 import torch as th
 
 from emos_plugin import lifecycle
+from emos_plugin.config import DEFAULT_ENV_STACK
 from emos_plugin.evaluation import evaluate_networks
 from emos_plugin.normalization import NormalizerState, ObservationStats
 from emos_plugin.seeding import TRAIN_SEEDS, derived_seed, iteration_seeds, stream_seed
@@ -93,8 +94,9 @@ class EvalTask:
 
 @dataclass(frozen=True)
 class WorkerSpec:
-    """What every worker builds once: the vector env (PGMORL's ``make_env``) and a MOPPO learner, both
-    from the run's learner configuration (:meth:`emos_plugin.learner.LearnerConfig.to_dict`)."""
+    """What every worker builds once: the vector env (the run's ``env_stack``: the vector-level stack by default,
+    or PGMORL's ``make_env`` per sub-env) and a MOPPO learner, both from the run's learner configuration
+    (:meth:`emos_plugin.learner.LearnerConfig.to_dict`)."""
 
     env_id: str
     seed: Optional[int]
@@ -108,7 +110,7 @@ class WorkerSpec:
     def num_envs(self) -> int:
         """Training sub-environments per worker (the learner's)."""
         return int(self.learner["num_envs"])
-    env_stack: str = "per-env"  # emos_plugin.vecenv.ENV_STACKS
+    env_stack: str = DEFAULT_ENV_STACK  # emos_plugin.vecenv.ENV_STACKS
 
 
 @contextlib.contextmanager

@@ -4,8 +4,8 @@ Usage: nice python scripts/bench_throughput.py [--envs mo-hopper-2d-v4 mo-halfch
        [--seed 0] [--eval-horizon 530] [--json out.json]
 
 Every (algorithm, env) pair runs twice at the same time, one process pinned to each of the first two
-cores (torch on one thread): today's stack (``env_stack="per-env"``, full-length own evaluations) and
-the new one (``env_stack="vector"``; EMOS and the control also with ``eval_horizon``), the cores
+cores (torch on one thread): the per-env stack (``env_stack="per-env"``, full-length own evaluations) and
+the vector one (``env_stack="vector"``, the default; EMOS and the control also with ``eval_horizon``), the cores
 swapped from one pair to the next. Same seed and settings otherwise: pop 4, 4 sub-envs, one warm-up
 iteration, one evolutionary iteration, 5 evaluation episodes, gamma 0.99 (the benchmark protocol's).
 

@@ -41,7 +41,9 @@ def run_fingerprint(preset: str = "default", **overrides) -> dict:
 
 FINGERPRINT_RUNS = {"default": ("default", {}), "independent": ("independent", {}),
                     "default-process-2workers": ("default", {"member_normalizers": True, "workers": 2,
-                                                             "backend": "process"})}
+                                                             "backend": "process"}),
+                    # the former default (per-env stack): the same numbers as the default's before the switch
+                    "default-per-env": ("default", {"env_stack": "per-env"})}
 
 if __name__ == "__main__":  # `python tests/fingerprint_helpers.py > tests/fingerprints.json` retakes them
     import json

@@ -3,7 +3,7 @@
 import pytest
 
 from benchmarks.cli import main
-from benchmarks.config import parse_overrides, resolve_algo, resolve_env
+from benchmarks.config import parse_overrides, resolve_algo, resolve_env, validate_spec
 
 
 def _run_args(tmp_path, *extra):
@@ -104,6 +104,24 @@ def test_every_preset_and_variant_of_the_config_is_valid():
         for variant, body in variants.items():
             for base in variant_bases(body["base"]):
                 validate_spec(resolve_algo(f"{base}@{variant}", preset))
+
+
+@pytest.mark.parametrize("base, per_env, vector", [("emos", "per-env-stack", "vector-stack"),
+                                                    ("moppo-indep", "per-env-stack-training", "vector-stack-training")])
+def test_stack_variants_name_the_former_default_and_the_default(base, per_env, vector):
+    from emos_plugin.config import preset_config
+
+    def stack(spec):  # the stack the adapter's EMOS gets: the spec's, else its preset's (default: vector)
+        return preset_config(spec.params.get("preset") or "default", 4, **{k: v for k, v in spec.params.items()
+                                                                           if k == "env_stack"}).env_stack
+
+    assert stack(resolve_algo(base, "m1")) == stack(resolve_algo(f"{base}@{vector}", "m1")) == "vector"
+    assert stack(resolve_algo(f"{base}@{per_env}", "m1")) == "per-env"  # the stack of the records before the switch
+    assert stack(resolve_algo("emos@thesis", "m1")) == "per-env"
+    over = {base: {"learner": {"normalize_reward": False}}}  # a learner only MOPPO's per-env wrappers can apply
+    with pytest.raises(ValueError, match=rf"{base}: env_stack='vector' .*\['normalize_reward'\].*'per-env'"):
+        validate_spec(resolve_algo(base, "m1", over), over)
+    validate_spec(resolve_algo(f"{base}@{per_env}", "m1", over), over)
 
 
 def test_results_folder_is_checked_before_any_run(tmp_path, capsys):

@@ -140,6 +140,28 @@ def test_one_label_with_two_configurations_is_refused(tmp_path):
     assert len(records) == 2
 
 
+@pytest.mark.parametrize("old_summary", [{"config": {"member_normalizers": False}}, None],
+                         ids=["config-without-env_stack", "no-config"])
+def test_records_of_the_per_env_default_are_not_merged_with_the_vector_default(tmp_path, old_summary):
+    # a record of EMOS written before env_stack was recorded (or before any config was) ran the per-env stack
+    from benchmarks.report import _load
+
+    a, b = ResultsStore(tmp_path / "a"), ResultsStore(tmp_path / "b")
+    old = _record("emos", "EMOS", 0, "frozen-obs", {1000: [[10, 0]]}, 100.0)
+    if old_summary is not None:
+        old["algo_summary"] = old_summary
+    new = _record("emos", "EMOS", 1, "frozen-obs", {1000: [[20, 0]]}, 100.0)
+    new["algo_summary"] = {"config": {"member_normalizers": False, "env_stack": "vector"}}
+    a.save(old)
+    b.save(new)
+    with pytest.raises(ValueError, match=r"records labelled EMOS .* ran different configurations: env_stack = "
+                                         r"'per-env' in .*s0.*, 'vector' in .*s1"):
+        _load([tmp_path / "a", tmp_path / "b"])
+    new["algo_summary"]["config"]["env_stack"] = "per-env"  # a per-env run merges with them
+    b.save(new)
+    assert len(_load([tmp_path / "a", tmp_path / "b"])[0]) == 2
+
+
 def test_curve_colours_stay_distinct_beyond_the_default_cycle():
     few = _colors(["EMOS", "MOPPO-indep", "PGMORL"])
     many = _colors([f"EMOS[v{i}]" for i in range(15)])

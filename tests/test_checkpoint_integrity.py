@@ -128,7 +128,7 @@ def resealed(path, edit):
     (lambda c: c["members"][0]["network"].__setitem__("actor_mean.0.weight", torch.zeros(7, 3)),
      r"checkpoint key members\[0\]\.network\.actor_mean\.0\.weight: expected a tensor of shape \(64, 11\) "
      r"\(torch.float32\), found a tensor of shape \(7, 3\)"),
-    (lambda c: c["env_statistics"].pop(), r"checkpoint key env_statistics: expected 2 entries, found 1"),
+    (lambda c: c["env_statistics"].pop(), r"checkpoint key env_statistics: expected 1 entries, found 0"),
     (lambda c: c["archive"][-1]["network"].__setitem__("critic.2.bias", torch.zeros(5)),
      r"checkpoint key archive\[\d+\]\.network\.critic\.2\.bias: expected a tensor of shape \(64,\)"),
     (lambda c: c["env_statistics"][0].__setitem__("obs_mean", [0.0] * 11),
@@ -188,7 +188,9 @@ def test_unsealed_checkpoint_loads_only_with_the_explicit_flag(copy_of, caplog):
 
 @pytest.mark.parametrize("change, needle", [
     ({"seed": 1}, r"seed 0 -> 1"),
-    ({"preset": "thesis"}, r"preset 'default' -> 'thesis'.*emos_config\.child_finetune_iterations 1 -> 0"),
+    # (on the checkpoint's stack: the thesis preset's own, per-env, cannot continue it: test_persistence)
+    ({"preset": "thesis", "env_stack": "vector"},
+     r"preset 'default' -> 'thesis'.*emos_config\.child_finetune_iterations 1 -> 0"),
     ({"member_normalizers": True}, r"emos_config\.member_normalizers False -> True"),
     ({"gamma": 0.9}, r"gamma 0\.99 -> 0\.9"),
 ])

@@ -95,3 +95,30 @@ def test_member_normalizers_flag_reaches_the_configuration(tmp_path, monkeypatch
         main(["train", "--env", "mo-hopper-2d-v4", "--steps", "100000", "--out", str(tmp_path / "r"),
               "--wandb-mode", "disabled", *TINY, *flag])
     assert seen.get("member_normalizers") is expected  # None: not given, the preset decides
+
+
+@pytest.mark.parametrize("flag, preset, expected", [(["--env-stack", "per-env"], "default", "per-env"),
+                                                    (["--env-stack", "vector"], "thesis", "vector"),
+                                                    ([], "default", "vector"), ([], "thesis", "per-env")])
+def test_env_stack_flag_reaches_the_configuration(tmp_path, monkeypatch, flag, preset, expected):
+    # without --env-stack the preset decides: the default's vector stack, the thesis's per-env one
+    import emos_plugin
+
+    seen = {}
+
+    class Built(Exception):
+        pass
+
+    def fake_emos(*args, **kwargs):
+        seen.update(kwargs)
+        raise Built
+
+    monkeypatch.setattr(emos_plugin, "EMOS", fake_emos)
+    with pytest.raises(Built):
+        main(["train", "--env", "mo-hopper-2d-v4", "--steps", "100000", "--out", str(tmp_path / "r"),
+              "--wandb-mode", "disabled", "--preset", preset, *TINY, *flag])
+    from emos_plugin.config import preset_config
+
+    given = {k: v for k, v in seen.items() if k == "env_stack"}
+    assert preset_config(preset, 4, **given).env_stack == expected
+    assert ("env_stack" in seen) == bool(flag)

@@ -88,7 +88,7 @@ def finished(tmp_path_factory):
 @pytest.mark.slow
 @pytest.mark.parametrize("change, needle", [
     (["--seed", "1"], "seed 0 -> 1"),
-    (["--preset", "thesis"], "preset 'default' -> 'thesis'"),
+    (["--preset", "thesis", "--env-stack", "vector"], "preset 'default' -> 'thesis'"),  # the checkpoint's stack
     (["--member-normalizers"], "emos_config.member_normalizers False -> True"),
 ])
 def test_resume_refuses_another_run_before_wandb_unless_allowed(finished, tmp_path, capsys, caplog, change, needle):
@@ -148,3 +148,25 @@ def test_resume_precheck_refuses_a_checkpoint_with_another_learner():
     with pytest.raises(ValueError, match=r"--resume: the checkpoint is of a different run .*learner.log_std_init -0.5 -> 0.0"):
         check_resume(other, args, config, allow_changes=False)
     check_resume(other, args, config, allow_changes=True)  # allowed explicitly
+
+
+def test_resume_precheck_keeps_the_checkpoints_stack():
+    # a checkpoint without an env_stack entry (written before it was recorded) trained per-env: the default command
+    # line (vector) is refused, naming --env-stack, even with --allow-config-change; --env-stack per-env resumes it
+    import argparse
+
+    from emos_plugin.cliargs import check_resume
+    from emos_plugin.config import EMOSConfig
+    from emos_plugin.learner import LearnerConfig
+
+    args = argparse.Namespace(env="mo-hopper-2d-v4", pop_size=4, num_envs=2, steps_per_iteration=64, seed=0,
+                              gamma=0.99, warmup_iterations=1, evolutionary_iterations=1, preset="default")
+    init = {"pop_size": 4, "seed": 0, "gamma": 0.99, "warmup_iterations": 1, "evolutionary_iterations": 1,
+            "learner": LearnerConfig(num_envs=2, steps_per_iteration=64).to_dict()}
+    old_config = {k: v for k, v in EMOSConfig().to_dict().items() if k != "env_stack"}
+    old = {"init_args": init, "emos_config": old_config, "preset": "default"}
+    for allowed in (False, True):
+        with pytest.raises(ValueError, match=r"^--resume: the checkpoint trained on env_stack 'per-env', this run on "
+                                             r"'vector' .*cannot be allowed.*\(emos train --env-stack per-env\)$"):
+            check_resume(old, args, EMOSConfig().to_dict(), allow_changes=allowed)
+    check_resume(old, args, EMOSConfig(env_stack="per-env").to_dict(), allow_changes=False)  # not a change

@@ -55,9 +55,10 @@ class _StepCounter(gym.Wrapper):
 
 def _count_steps(agent):
     counters = []
-    for k, env in enumerate(agent.env.envs):
+    base = agent.env.unwrapped  # the sub-envs' vector env, under the vector stack's wrappers
+    for k, env in enumerate(base.envs):
         counters.append(_StepCounter(env))
-        agent.env.envs[k] = counters[-1]
+        base.envs[k] = counters[-1]
     return counters
 
 
@@ -215,7 +216,8 @@ def test_each_member_trains_with_its_own_statistics():
     other = agent.normalizers[3].copy()
     agent._train_agent(2)
     grown = agent.normalizers[2]
-    assert grown.envs[0]["obs_count"] == mine.envs[0]["obs_count"] + agent.steps_per_iteration + 1  # + the reset
+    # the vector stack's one pooled set: every vector step (and the reset) adds an observation of each sub-env
+    assert grown.envs[0]["obs_count"] == mine.envs[0]["obs_count"] + agent.num_envs * (agent.steps_per_iteration + 1)
     assert agent.normalizers[3].envs[0]["obs_count"] == other.envs[0]["obs_count"]
 
 

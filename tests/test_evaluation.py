@@ -14,8 +14,9 @@ GAMMA = 0.99
 
 @pytest.fixture(scope="module")
 def trained():
+    # the per-env stack: each sub-env's moments apart, pooled for evaluation (the vector stack pools them in training)
     agent = EMOS("mo-hopper-2d-v4", seed=0, num_envs=2, steps_per_iteration=512, num_minibatches=4,
-                 update_epochs=2, log=False, progress_bar=False)
+                 update_epochs=2, log=False, progress_bar=False, env_stack="per-env")
     agent.start_time, agent.total_timesteps = 0.0, 4 * 2 * 512
     for _ in range(2):
         agent._train_agent(3)

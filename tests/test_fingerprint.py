@@ -1,7 +1,8 @@
 """The default run is pinned: a short fixed-seed run's final networks and evaluations against committed hashes.
 
 tests/fingerprints.json holds the sha256 of the run of tests/fingerprint_helpers.py (default preset, the
-independent control, and the default with member normalizers on two worker processes); a change of the training path that alters either must update it and say why.
+independent control, the default with member normalizers on two worker processes, and the default on the per-env
+stack, the default before the vector stack); a change of the training path that alters either must update it and say why.
 """
 
 import json
@@ -25,6 +26,13 @@ def test_worker_processes_match_their_fingerprint():
     # the same run with each member's own normalizers on two spawned worker processes (MemberWorker's learner)
     assert run_fingerprint("default", member_normalizers=True, workers=2, backend="process") == \
         EXPECTED["default-process-2workers"]
+
+
+@pytest.mark.slow
+def test_the_former_default_stack_matches_its_fingerprint():
+    # env_stack="per-env" is the default of before the vector stack: its run is the one the default's hashes pinned then
+    assert run_fingerprint("default", env_stack="per-env") == EXPECTED["default-per-env"]
+    assert EXPECTED["default-per-env"] != EXPECTED["default"]
 
 
 @pytest.mark.slow

@@ -107,7 +107,8 @@ def test_emos_builds_its_learners_and_env_from_the_config():
 
     cfg = dict(actor_hidden=[32, 16], critic_hidden=[48], activation="relu", log_std_init=-1.0, ortho_init=False,
                gamma=0.9, clip_coef=0.1, normalize_reward=False, reward_clip=None, obs_clip=5.0)
-    agent = EMOS(ENV, seed=0, gamma=0.99, learner=cfg, **SMALL)
+    # the per-env stack: MOPPO's wrappers take a learner's normalization and clipping (the vector one refuses them)
+    agent = EMOS(ENV, seed=0, gamma=0.99, learner=cfg, env_stack="per-env", **SMALL)
     a = agent.agents[2]
     assert isinstance(a, L.ConfiguredMOPPO) and isinstance(a.networks, L.LearnerNet)
     assert a.gamma == 0.9 and agent.gamma == 0.99 and a.clip_coef == 0.1  # training vs evaluation discount
@@ -171,7 +172,7 @@ def test_gap_weight_on_the_range_scale_becomes_a_raw_weight():
 
 
 def _vector_env(learner, gamma=0.99):
-    return L.make_learner_env(ENV, 0, learner, gamma)
+    return L.make_learner_env(ENV, 0, learner, gamma, stack="per-env")  # sub-envs' moments as _state builds them
 
 
 def _advantages(agent, rewards, values):

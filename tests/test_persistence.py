@@ -70,7 +70,8 @@ def test_checkpoint_holds_only_plain_values(saved):
     ckpt = torch.load(saved, weights_only=True)
     assert ckpt["format"] == P.CHECKPOINT_FORMAT and ckpt["versions"]["torch"] == torch.__version__
     assert ckpt["init_args"]["env_id"] == "mo-hopper-2d-v4" and ckpt["emos_config"]["pop_size"] == 3
-    assert len(ckpt["env_statistics"]) == 2 and len(ckpt["env_statistics"][0]["reward"]) == 2
+    # the default vector stack holds one pooled set of moments (the per-env stack one per sub-env: test_vecenv)
+    assert len(ckpt["env_statistics"]) == 1 and len(ckpt["env_statistics"][0]["reward"]) == 2
     assert {"numpy", "torch", "python"} <= set(ckpt["random"])
 
 
@@ -136,6 +137,37 @@ def test_resume_into_incompatible_run_fails(tmp_path, saved):
         other.train(budget(other, 1), ref_point=REF, resume=True)
     with pytest.raises(ValueError, match="checkpoint_every must be an integer >= 1"):
         other.train(budget(other, 1), ref_point=REF, checkpoint_dir=tmp_path, checkpoint_every=0)
+
+
+# ----------------------------------------------------------------- checkpoints written before env_stack was recorded
+@pytest.fixture(scope="module")
+def unrecorded_stack(tmp_path_factory):
+    """A per-env run's checkpoint as written before env_stack and eval_horizon were recorded (entries removed)."""
+    agent = EMOS("mo-hopper-2d-v4", **{**KW, "env_stack": "per-env"})
+    path = tmp_path_factory.mktemp("old") / P.LATEST
+    ckpt = P.read_checkpoint(agent.save(path))
+    for key in ("env_stack", "eval_horizon"):
+        del ckpt["emos_config"][key]
+    P.save_checkpoint(ckpt, path)
+    return path
+
+
+def test_a_checkpoint_without_env_stack_loads_as_the_per_env_run_it_was(unrecorded_stack):
+    loaded = EMOS.load(unrecorded_stack)  # not today's default stack (vector)
+    assert loaded.config.env_stack == "per-env" and loaded.config.eval_horizon is None
+    assert len(loaded.env.envs) == 2 and all(a.envs is loaded.env for a in loaded.agents)  # MOPPO's wrappers per sub-env
+
+
+def test_resuming_it_on_another_stack_is_refused_naming_the_setting(unrecorded_stack):
+    default = EMOS("mo-hopper-2d-v4", **KW)  # the default stack: vector
+    for allowed in (False, True):  # 2 sub-envs' moments do not become one pooled set, even with changes allowed
+        with pytest.raises(P.CheckpointError, match=r"trained on env_stack 'per-env', this run on 'vector' \(checkpoints "
+                                                    r"without an env_stack entry.*cannot be allowed: resume it with "
+                                                    r"env_stack='per-env' \(emos train --env-stack per-env\)"):
+            default.train(budget(default, 1), ref_point=REF, resume=unrecorded_stack, resume_changes=allowed)
+    assert default.global_step == 0
+    same = EMOS("mo-hopper-2d-v4", **{**KW, "env_stack": "per-env"})
+    P.check_fits(same.state_dict(), P.read_checkpoint(unrecorded_stack))  # its own stack and settings: no change
 
 
 class Crash(Exception):

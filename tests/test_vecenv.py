@@ -186,6 +186,33 @@ class _Counter(gym.Wrapper):
         return self.env.step(action)
 
 
+def test_the_default_stack_is_vector_and_the_thesis_preset_keeps_per_env():
+    from emos_plugin.config import preset_config
+    from emos_plugin.learner import LearnerConfig, make_learner_env
+    from emos_plugin.vecenv import vector_wrappers
+    from emos_plugin.workers import WorkerSpec
+
+    assert EMOSConfig().env_stack == "vector"
+    assert preset_config("default", 4).env_stack == preset_config("independent", 4).env_stack == "vector"
+    assert preset_config("thesis", 4).env_stack == "per-env"  # PGMORL's stack, as the thesis trained
+    assert WorkerSpec("mo-hopper-2d-v4", 0, 0.99, "EMOS", True, False, {}).env_stack == "vector"
+    assert vector_wrappers(make_learner_env("mo-hopper-2d-v4", 0, LearnerConfig(num_envs=2), 0.99)) is not None
+    kw = dict(pop_size=3, num_envs=2, steps_per_iteration=64, log=False, progress_bar=False)
+    default, thesis = EMOS("mo-hopper-2d-v4", seed=0, **kw), EMOS("mo-hopper-2d-v4", seed=0, preset="thesis", **kw)
+    assert vector_wrappers(default.env) is not None and all(a.envs is default.env for a in default.agents)
+    assert vector_wrappers(thesis.env) is None and len(thesis.env.envs) == 2  # MOPPO's wrappers per sub-env
+
+
+def test_a_learner_the_vector_stack_cannot_apply_is_refused_before_wandb_or_an_env(monkeypatch):
+    def opened(*args, **kwargs):
+        raise AssertionError("wandb was set up")
+
+    monkeypatch.setattr(EMOS, "setup_wandb", opened)
+    with pytest.raises(ValueError, match=r"env_stack='vector' \(the default\) .*\['normalize_reward', 'reward_clip'\] "
+                                         r"must keep their defaults there, or use env_stack='per-env'"):
+        EMOS("mo-hopper-2d-v4", seed=0, learner={"normalize_reward": False, "reward_clip": None}, log=True)
+
+
 def test_env_stack_and_eval_horizon_are_validated():
     with pytest.raises(ValueError, match="env_stack"):
         EMOSConfig(env_stack="async")
