@@ -117,7 +117,8 @@ def test_stack_variants_name_the_former_default_and_the_default(base, per_env, v
 
     assert stack(resolve_algo(base, "m1")) == stack(resolve_algo(f"{base}@{vector}", "m1")) == "vector"
     assert stack(resolve_algo(f"{base}@{per_env}", "m1")) == "per-env"  # the stack of the records before the switch
-    assert stack(resolve_algo("emos@thesis", "m1")) == "per-env"
+    assert stack(resolve_algo("emos@thesis", "m1")) == stack(resolve_algo("moppo-indep@thesis-training", "m1")) \
+        == "per-env"  # the thesis's EMOS and its control train as the thesis did
     over = {base: {"learner": {"normalize_reward": False}}}  # a learner only MOPPO's per-env wrappers can apply
     with pytest.raises(ValueError, match=rf"{base}: env_stack='vector' .*\['normalize_reward'\].*'per-env'"):
         validate_spec(resolve_algo(base, "m1", over), over)
