@@ -33,6 +33,7 @@ from emos_plugin.checkpoint_files import (  # noqa: F401 (the file layer, re-exp
     CHECKPOINT_FORMAT, FORMAT_VERSION, LATEST, SEAL_KEY, SEAL_VERSION, CheckpointError, PathLike,
     UnsafeCheckpointError, _kind, _np, _plain, atomic_torch_save, check_structure, describe_checkpoint,
     package_versions, read_checkpoint, remove_stale_temporaries, resolve_checkpoint, seal, verify_seal)
+from emos_plugin.config import recorded_config
 from emos_plugin.learner import LearnerConfig, LearnerNet, split_legacy
 from emos_plugin.normalization import NormalizerState, ObservationStats
 
@@ -43,9 +44,6 @@ Run = Any  # an emos_plugin.emos.EMOS (or a subclass): only load_checkpoint buil
 _STRUCTURAL = ("env_id", "pop_size", "learner.num_envs", "learner.actor_hidden", "learner.critic_hidden",
                "learner.steps_per_iteration")
 # EMOS configuration fields younger than some checkpoints, with the value a run without them had (its behaviour).
-_ADDED_CONFIG = {"finetune_updates_statistics": True}
-
-
 # --------------------------------------------------------------------------- training env statistics
 def env_statistics(vector_env: gym.vector.VectorEnv) -> list[dict]:
     """Running moments of every sub-environment's observation and reward normalizers (plain values)."""
@@ -157,9 +155,9 @@ def member_obs_stats(ckpt: dict) -> list[ObservationStats]:
 
 def saved_config(ckpt: dict) -> dict:
     """A checkpoint's EMOS configuration (``emos_config``), the fields younger than the file filled with the value
-    its run had (``_ADDED_CONFIG``: e.g. ``finetune_updates_statistics`` True), so an older file still fits."""
+    its run had (:func:`emos_plugin.config.recorded_config`: e.g. ``env_stack`` "per-env"), so an older file fits."""
     saved = ckpt.get("emos_config") if isinstance(ckpt.get("emos_config"), dict) else {}
-    return {**_ADDED_CONFIG, **saved}
+    return recorded_config(saved)
 
 
 def run_differences(ckpt: dict, init: dict, config: Optional[dict], preset: Optional[str]) -> list[str]:
@@ -182,6 +180,23 @@ def run_differences(ckpt: dict, init: dict, config: Optional[dict], preset: Opti
     return out
 
 
+def check_env_stack(ckpt: dict, stack: str) -> None:
+    """Refuse to continue a checkpoint on another training env stack than its own, even with changes allowed:
+    its normalizer moments (one set per sub-env, or one pooled set) do not carry over. A checkpoint written
+    without an ``env_stack`` entry ran "per-env" (:func:`~emos_plugin.config.recorded_config`).
+
+    Raises :class:`CheckpointError` naming both stacks and the setting that resumes the checkpoint.
+    """
+    saved = recorded_config(ckpt["emos_config"] if isinstance(ckpt.get("emos_config"), dict) else {})["env_stack"]
+    if saved != stack:
+        why = (" (checkpoints without an env_stack entry, and those of runs started with the default before 'vector' "
+               "became it, are 'per-env')" if saved == "per-env" else "")
+        raise CheckpointError(
+            f"the checkpoint trained on env_stack {saved!r}, this run on {stack!r}{why}; its normalizer moments do "
+            f"not carry over to another stack, so this change cannot be allowed: resume it with env_stack={saved!r} "
+            f"(emos train --env-stack {saved})")
+
+
 def refuse_or_log_differences(differences: list[str], allow_changes: bool) -> None:
     """Refuse a resume into a different run (one line naming every difference) unless ``allow_changes``; then log them."""
     if not differences:
@@ -195,8 +210,9 @@ def refuse_or_log_differences(differences: list[str], allow_changes: bool) -> No
 
 
 def check_fits(reference: dict, ckpt: dict, allow_changes: bool = False) -> None:
-    """A checkpoint payload fits the run whose own payload is ``reference``: the same sizes, every key and shape of
-    it (:func:`check_structure`) and (unless ``allow_changes``) the same settings (:func:`run_differences` finds none).
+    """A checkpoint payload fits the run whose own payload is ``reference``: the same sizes and training env stack
+    (:func:`check_env_stack`, even with ``allow_changes``), every key and shape of it (:func:`check_structure`) and
+    (unless ``allow_changes``) the same settings (:func:`run_differences` finds none).
 
     Raises :class:`CheckpointError` naming the argument or key that differs.
     """
@@ -204,11 +220,13 @@ def check_fits(reference: dict, ckpt: dict, allow_changes: bool = False) -> None
         if not isinstance(ckpt.get(key), dict):
             raise CheckpointError(f"checkpoint key {key} is missing" if key not in ckpt else
                                   f"checkpoint key {key}: expected a dict, found {_kind(ckpt[key])}")
+    ckpt = {**ckpt, "emos_config": recorded_config(ckpt["emos_config"])}  # fields it predates: what it ran
     mine, theirs = comparable_args(reference["init_args"]), comparable_args(ckpt["init_args"])
     bad = [k for k in _STRUCTURAL if mine.get(k) != theirs.get(k)]
     if bad:
         raise CheckpointError("checkpoint does not fit this EMOS instance: " +
                               ", ".join(f"{k}={theirs.get(k)!r} (run: {mine.get(k)!r})" for k in bad))
+    check_env_stack(ckpt, reference["emos_config"]["env_stack"])  # the stacks' moments differ in structure
     older = isinstance(ckpt.get("format_version"), int) and ckpt["format_version"] < FORMAT_VERSION
     check_structure(reference, {**ckpt, "emos_config": saved_config(ckpt)}, allow_missing=older)
     # a fresh run has no archive to compare with; its networks have the members' architecture
