@@ -178,9 +178,8 @@ class Generation:
         self._train_round(children, finetune, update_statistics=updates)
         # shared normalizers updated by the fine-tune moved every member's statistics: every member is re-evaluated;
         # own or frozen statistics: the other members' evaluations stand, only the children are evaluated
-        # (finetune < 0, a charged budget overspent by the update's evaluation, counts as a fine-tune here)
-        moved = not cfg.member_normalizers and cfg.finetune_updates_statistics
-        self.evaluate_members(None if moved and finetune != 0 else children)
+        moved = finetune > 0 and not cfg.member_normalizers and cfg.finetune_updates_statistics
+        self.evaluate_members(None if moved else children)
         dominated, accepted, restored = [], [], []
         for k, slot in enumerate(children):
             pair = step.parent_pairs[k]
@@ -201,7 +200,7 @@ class Generation:
                                   "evaluation": child_eval.tolist(), "dominated": bool(dom),
                                   "crossover": bool(step.crossover[k]), "finetune_iterations": finetune,
                                   "weight": step.weights[k], "accepted": bool(keep)})
-        if restored and moved and finetune > 0:
+        if restored and moved:
             # the fine-tune moved the shared statistics the restored members' evaluations were taken under
             self.evaluate_members(restored)
         return {"mutation_rate": step.mutation_rates[0], "crossover": int(step.crossover[0]),

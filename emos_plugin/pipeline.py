@@ -387,4 +387,4 @@ def vary(view: View, pipeline: Pipeline, fitness: Fitness, protected: Optional[l
 
 def iterations_within(wanted: int, budget_left: int, batch: int, members: int) -> int:
     """``wanted`` iterations for each of ``members``, cut to what ``budget_left`` env steps allow (>= 0; Algorithm 1's budget)."""
-    return int(min(wanted, budget_left // (batch * members)))
+    return max(0, int(min(wanted, budget_left // (batch * members))))  # 0 once charged evaluations overspent it

@@ -119,3 +119,13 @@ def th_equal(a, b):
     import torch
 
     return torch.equal(a.detach(), b.detach())
+
+
+def test_iterations_within_the_budget_by_hand():
+    from emos_plugin.pipeline import iterations_within
+
+    assert iterations_within(2, 100_000, 8192, 1) == 2  # room for both
+    assert iterations_within(2, 20_000, 8192, 2) == 1  # 20,000 // 16,384
+    assert iterations_within(1, 8191, 8192, 1) == 0  # less than one iteration left
+    # charged evaluations can overspend the budget: no negative iteration count (records, fine-tune rules)
+    assert iterations_within(1, -5000, 8192, 1) == 0
