@@ -250,24 +250,67 @@ def _check_moppo_values(spec: AlgoSpec) -> None:
     """EMOS's own parameters and MOPPO's batch rule, checked without building an env."""
     import inspect
 
-    from emos_plugin.config import EMOSConfig, check_moppo_batch, preset_config
+    from emos_plugin.config import check_moppo_batch
 
     defaults = {k: p.default for k, p in inspect.signature(_algorithm_class(spec.algo).__init__).parameters.items()}
     value = {k: spec.params.get(k, defaults.get(k)) for k in ("num_envs", "steps_per_iteration", "num_minibatches")}
     try:
         if _SAME_KEYS_AS.get(spec.algo, spec.algo) == "emos":
-            from emos_plugin.learner import LEGACY_ARGS, check_stack_learner, learner_for
+            from emos_plugin.learner import check_stack_learner
 
-            config_keys = {f.name for f in fields(EMOSConfig)}
-            config = preset_config(spec.params.get("preset") or "default",
-                                   spec.params.get("pop_size", defaults["pop_size"]),
-                                   **{k: v for k, v in spec.params.items() if k in config_keys and k != "pop_size"})
-            check_stack_learner(config.env_stack, learner_for("", spec.params.get("learner"),
-                                                              **{k: spec.params.get(k) for k in LEGACY_ARGS}))
+            config, learner = emos_configs(spec)
+            check_stack_learner(config.env_stack, learner)
         else:
             check_moppo_batch(**value)
     except (TypeError, ValueError) as err:
         raise ValueError(f"{spec.key}: {err}") from None
+
+
+# The EMOS preset an adapter of benchmarks/adapters/emos.py builds a spec that names none with.
+_ADAPTER_PRESET = {"emos": "default", "moppo-indep": "independent"}
+
+
+def emos_configs(spec: AlgoSpec, env_id: str = "") -> tuple:
+    """(:class:`~emos_plugin.EMOSConfig`, :class:`~emos_plugin.learner.LearnerConfig`) that ``EMOS(env_id,
+    **spec.params)`` resolves for an EMOS-family spec: its parameters over the code's defaults (preset, EMOSConfig
+    fields, the env's ``LEARNER_PRESETS`` entry; ``env_id`` "" takes none). ``ValueError`` on a bad value."""
+    import inspect
+
+    from emos_plugin.config import EMOSConfig, preset_config
+    from emos_plugin.learner import LEGACY_ARGS, learner_for
+
+    params = spec.params
+    default_pop = inspect.signature(_algorithm_class(spec.algo).__init__).parameters["pop_size"].default
+    config_keys = {f.name for f in fields(EMOSConfig)}
+    config = preset_config(params.get("preset") or _ADAPTER_PRESET.get(spec.algo, "default"),
+                           params.get("pop_size", default_pop),
+                           **{k: v for k, v in params.items() if k in config_keys and k != "pop_size"})
+    learner = learner_for(env_id, params.get("learner"), **{k: params.get(k) for k in LEGACY_ARGS})
+    return config, learner
+
+
+def resolved_config(spec: AlgoSpec, env_id: str) -> dict:
+    """``{"emos": EMOSConfig fields, "learner": LearnerConfig fields}`` of :func:`emos_configs` as plain JSON
+    values (lists for tuples): the full configuration an EMOS-family spec trains with on ``env_id``."""
+    config, learner = emos_configs(spec, env_id)
+    return json.loads(json.dumps({"emos": config.to_dict(), "learner": learner.to_dict()}))
+
+
+def resolved_changes(stored: dict, now: dict) -> list[str]:
+    """``"SECTION.FIELD stored -> now"`` of every field that differs between two resolved configurations; an
+    EMOS field the stored one lacks counts as what code before that field ran
+    (:func:`emos_plugin.config.recorded_config`), any other missing field as absent."""
+    from emos_plugin.config import recorded_config
+
+    stored = {**stored, "emos": recorded_config(stored.get("emos", {}))}
+    out = []
+    for section in sorted(set(stored) | set(now)):
+        old, new = stored.get(section, {}), now.get(section, {})
+        for key in sorted(set(old) | set(new)):
+            if key not in new or key not in old or old[key] != new[key]:
+                shown = [repr(d[key]) if key in d else "(absent)" for d in (old, new)]
+                out.append(f"{section}.{key} {shown[0]} -> {shown[1]}")
+    return out
 
 
 @dataclass(frozen=True)

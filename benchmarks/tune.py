@@ -19,7 +19,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
-from benchmarks.config import CONFIG_DIR, AlgoSpec, EnvProtocol, resolve_algo, validate_spec
+from benchmarks.config import CONFIG_DIR, AlgoSpec, EnvProtocol, resolve_algo, resolved_changes, validate_spec
 from benchmarks.runner import RunTask, run_one
 from benchmarks.space import Param, grid_space, keep_schedule_in_steps, nest_params, space_fingerprint
 from emos_plugin import lifecycle
@@ -167,22 +167,35 @@ class _quiet_experimental:
         return self._ctx.__exit__(*exc)
 
 
+RESOLVED = "resolved"  # the settings' key of the base's resolved configuration (benchmarks.config.resolved_config)
+
+
 def study_settings(algo: str, env: str, budget_tag: str, preset: str | None, seed: int, space: list[Param],
-                   sampler: str, overrides: dict | None = None) -> dict:
+                   sampler: str, overrides: dict | None = None, resolved: dict | None = None) -> dict:
     """What defines a study: stored with it and compared on resume (plain JSON values); ``overrides`` (the
-    base's ``--set`` values) only when given, so studies made without them resume as before."""
+    base's ``--set`` values) only when given, so studies made without them resume as before; ``resolved``
+    (:func:`benchmarks.config.resolved_config` of the base, the code's defaults included) when given."""
     settings = {"algo": algo, "env": env, "budget": budget_tag, "preset": preset, "seed": seed,
                 "sampler": sampler, "space": space_fingerprint(space)}
     if overrides:
         settings["overrides"] = overrides
+    if resolved is not None:
+        settings[RESOLVED] = resolved
     return json.loads(json.dumps(settings))
 
 
+def _summary(storage, name: str):
+    return next((s for s in storage.get_all_studies() if s.study_name == name), None)
+
+
 def existing_study_conflict(storage, name: str, settings: dict) -> str | None:
-    """Why an existing study of that name cannot be continued with ``settings`` (None: it can, or none exists)."""
+    """Why an existing study of that name cannot be continued with ``settings`` (None: it can, or none exists).
+
+    Every key is compared, but ``resolved``: compared field by field when the stored settings have it; settings
+    stored before it existed lack it and are not refused (:func:`run_study` records it and warns)."""
     import optuna
 
-    summary = next((s for s in storage.get_all_studies() if s.study_name == name), None)
+    summary = _summary(storage, name)
     if summary is None:
         return None
     if summary.directions != [optuna.study.StudyDirection.MAXIMIZE]:
@@ -190,11 +203,16 @@ def existing_study_conflict(storage, name: str, settings: dict) -> str | None:
     stored = summary.user_attrs.get("tune")
     if stored is None:
         return f"study {name!r} exists but was not made by `benchmarks tune` (no settings recorded)"
-    diff = sorted(k for k in set(stored) | set(settings) if stored.get(k) != settings.get(k))
+    diff = sorted(k for k in (set(stored) | set(settings)) - {RESOLVED} if stored.get(k) != settings.get(k))
     if diff:
         return (f"study {name!r} exists with other {', '.join(diff)} "
                 f"(stored: {', '.join(f'{k}={stored.get(k)!r}' for k in diff if k != 'space')}"
                 f"{' and another search space' if 'space' in diff else ''}); use another --study-name")
+    changed = resolved_changes(stored[RESOLVED], settings.get(RESOLVED) or {}) if RESOLVED in stored else []
+    if changed:
+        return (f"study {name!r} was made with another resolved base configuration (defaults of the code or of "
+                f"configs/algorithms.toml changed since): {'; '.join(changed)} (stored -> now); its trials would "
+                f"mix both: use another --study-name, or resume it with the code it was made with")
     return None
 
 
@@ -263,7 +281,13 @@ def run_study(url: str, name: str, objective: Objective, settings: dict, trials:
     conflict = existing_study_conflict(storage, name, settings)
     if conflict:
         raise ValueError(conflict)
+    summary = _summary(storage, name)
+    unrecorded = summary is not None and RESOLVED in settings and RESOLVED not in summary.user_attrs["tune"]
     study = optuna.create_study(storage=storage, study_name=name, direction="maximize", load_if_exists=True)
+    if unrecorded:
+        logger.warning("study %r: its settings had no resolved base configuration; it is recorded now, but its %d "
+                       "earlier trials ran before it was recorded, so a change of the code's defaults before this "
+                       "resume cannot be detected", name, len(study.trials))
     study.set_user_attr("tune", settings)
     for point in start_points:
         study.enqueue_trial(point, skip_if_exists=True)
@@ -435,8 +459,9 @@ def write_start_points(study, k: int, path: Path, url: str) -> list[int]:
                   key=lambda t: t.value, reverse=True)[:k]
     if not done:
         raise ValueError(f"study {study.study_name!r} has no complete trial to export")
+    shown = {k: v for k, v in study.user_attrs.get("tune", {}).items() if k not in ("space", RESOLVED)}
     lines = [f"# The {len(done)} best complete trials of study {study.study_name!r} in {url}",
-             f"# (settings: {json.dumps({k: v for k, v in study.user_attrs.get('tune', {}).items() if k != 'space'})})",
+             f"# (settings: {json.dumps(shown)})",
              "# as start points of another study: python -m benchmarks tune ... --enqueue THIS_FILE"]
     for t in done:
         lines += ["", f"# trial {t.number}: final hypervolume {t.value:.6g}", "[[trial]]"]

@@ -5,6 +5,8 @@ Every test but the last runs no env training: trials run the real ``run_one`` wi
 
 from __future__ import annotations
 
+import json
+import logging
 import shutil
 import time
 
@@ -271,6 +273,114 @@ def test_an_existing_study_with_another_space_is_refused_unchanged(tmp_path, cap
     with pytest.raises(ValueError, match="direction"):
         optuna.create_study(storage=url, study_name="min", direction="minimize")
         tune.run_study(url, "min", _objective(tmp_path), _settings(tmp_path), trials=1)
+
+
+# ---------------------------------------------------------------------- the base's resolved configuration
+def _resume_args(tmp_path, url, trials):
+    space = _space_file(tmp_path, '[params.recombination_rate]\ntype = "float"\nlow = 0.1\nhigh = 1.0\n')
+    return [*_tune_args(tmp_path, url, "--space", str(space)), "--trials", str(trials)]
+
+
+_STUDY = f"emos-{ENV}-steps1000-tiny"
+
+
+def _change_env_stack_default(monkeypatch):
+    from dataclasses import fields
+
+    from emos_plugin.config import EMOSConfig
+
+    names = [f.name for f in fields(EMOSConfig)]
+    defaults = list(EMOSConfig.__init__.__defaults__)
+    defaults[names.index("env_stack") - (len(names) - len(defaults))] = "per-env"
+    monkeypatch.setattr(EMOSConfig.__init__, "__defaults__", tuple(defaults))
+    assert EMOSConfig().env_stack == "per-env"
+
+
+def _change_learner_preset(monkeypatch):
+    from emos_plugin import learner
+
+    monkeypatch.setitem(learner.LEARNER_PRESETS, ENV, {"ent_coef": 0.01})
+
+
+@pytest.mark.parametrize("change, needle", [
+    (_change_env_stack_default, "emos.env_stack 'vector' -> 'per-env'"),
+    (_change_learner_preset, "learner.ent_coef 0.0 -> 0.01"),
+])
+def test_a_study_resumed_after_a_code_default_changed_is_refused_unchanged(tmp_path, capsys, monkeypatch,
+                                                                           fake_adapter, change, needle):
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    assert main(_resume_args(tmp_path, url, 2)) == 0
+    before = (tmp_path / "s.db").read_bytes()
+    capsys.readouterr()
+    change(monkeypatch)
+    with pytest.raises(SystemExit) as exc:
+        main(_resume_args(tmp_path, url, 3))
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and needle in err and "(stored -> now)" in err and "another --study-name" in err
+    assert len(err.strip().splitlines()) == 1
+    assert (tmp_path / "s.db").read_bytes() == before
+
+
+def test_a_study_stored_without_its_resolved_configuration_resumes_and_records_it(tmp_path, caplog,
+                                                                                 fake_adapter):
+    from benchmarks.config import resolved_config
+
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    assert main(_resume_args(tmp_path, url, 2)) == 0
+    study = optuna.load_study(study_name=_STUDY, storage=url)
+    old = {k: v for k, v in study.user_attrs["tune"].items() if k != "resolved"}  # as stored before the key existed
+    study.set_user_attr("tune", old)
+    caplog.set_level(logging.WARNING, logger="benchmarks")
+    assert main(_resume_args(tmp_path, url, 3)) == 0
+    assert f"study {_STUDY!r}: its settings had no resolved base configuration" in caplog.text
+    assert "its 2 earlier trials ran before it was recorded" in caplog.text
+    study = optuna.load_study(study_name=_STUDY, storage=url)
+    assert len(study.trials) == 3
+    assert study.user_attrs["tune"] == {**old, "resolved": resolved_config(resolve_algo("emos", "tiny"), ENV)}
+
+
+def test_a_study_resumed_with_unchanged_code_keeps_its_resolved_configuration(tmp_path, caplog, fake_adapter):
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    assert main(_resume_args(tmp_path, url, 2)) == 0
+    stored = optuna.load_study(study_name=_STUDY, storage=url).user_attrs["tune"]["resolved"]
+    assert stored["emos"]["env_stack"] == "vector" and stored["emos"]["eval_horizon"] is None
+    assert (stored["learner"]["num_envs"], stored["learner"]["steps_per_iteration"]) == (2, 64)  # preset tiny
+    assert stored["learner"]["actor_hidden"] == [64, 64]  # JSON values
+    caplog.set_level(logging.WARNING, logger="benchmarks")
+    assert main(_resume_args(tmp_path, url, 3)) == 0
+    assert "resolved base configuration" not in caplog.text
+    study = optuna.load_study(study_name=_STUDY, storage=url)
+    assert len(study.trials) == 3 and study.user_attrs["tune"]["resolved"] == stored
+
+
+@pytest.mark.parametrize("algo", ["emos", "moppo-indep"])
+def test_the_resolved_configuration_is_what_the_adapter_builds(monkeypatch, algo):
+    from benchmarks.adapters.emos import EMOSAdapter, IndependentMOPPOAdapter
+    from benchmarks.config import resolved_config
+    from emos_plugin import learner
+
+    monkeypatch.setitem(learner.LEARNER_PRESETS, ENV, {"ent_coef": 0.01})  # the env's learner preset applies
+    spec = resolve_algo(algo, "tiny")
+    adapter = object.__new__(IndependentMOPPOAdapter if algo == "moppo-indep" else EMOSAdapter)
+    adapter.spec, adapter.env, adapter.seed = spec, tiny_env(ENV), 0
+    agent = adapter.make_agent()
+    resolved = resolved_config(spec, ENV)
+    assert resolved == json.loads(json.dumps({"emos": agent.config.to_dict(), "learner": agent.learner.to_dict()}))
+    assert resolved["learner"]["ent_coef"] == 0.01 and resolved["emos"]["evolution"] == (algo == "emos")
+
+
+def test_resolved_changes_name_each_field_and_read_unrecorded_emos_fields_as_their_old_values():
+    from benchmarks.config import resolved_changes
+
+    emos = {"env_stack": "vector", "eval_horizon": None, "finetune_updates_statistics": True, "novelty_k": 3}
+    now = {"emos": emos, "learner": {"num_envs": 4, "gamma": None}}
+    assert resolved_changes(now, now) == []
+    older = {"emos": {"eval_horizon": None, "finetune_updates_statistics": True, "novelty_k": 3},  # env_stack
+             "learner": {"num_envs": 8}}  # unrecorded: the per-env stack ran
+    assert resolved_changes(older, now) == ["emos.env_stack 'per-env' -> 'vector'", "learner.gamma (absent) -> None",
+                                            "learner.num_envs 8 -> 4"]
+    assert resolved_changes(older, {**now, "emos": {**emos, "env_stack": "per-env"}}) == \
+        ["learner.gamma (absent) -> None", "learner.num_envs 8 -> 4"]
 
 
 def test_report_of_a_missing_study_names_the_known_ones(tmp_path, capsys, fake_adapter):
