@@ -9,6 +9,10 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 . .venv/bin/activate
 export WANDB_MODE="${WANDB_MODE:-offline}"
+# One torch thread unless told otherwise: with torch's default (a thread per core) and another busy process on
+# the 2-core machine of docs/demo-summary.json, the demo's first 80 s ran at about 190 training steps/s, with one
+# thread at about 1,500.
+export OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
 start=$(date +%s)
 emos train --env mo-hopper-2d-v4 --steps 400000 --seed 0 \
   --num-envs 4 --steps-per-iteration 2048 --warmup-iterations 5 --evolutionary-iterations 4 \
