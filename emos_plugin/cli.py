@@ -48,6 +48,10 @@ def add_train_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--checkpoint-every", type=int, default=1, help="checkpoint interval (default: 1)")
     p.add_argument("--workers", type=int, default=1,
                    help="processes (or Ray actors) training members side by side (default: 1, this process)")
+    p.add_argument("--torch-threads", type=int, default=1,
+                   help="torch threads of this process, >= 0 (default: 1; 0: torch's default, one per core). With "
+                        "MOPPO's small networks a second thread contending with any other busy process slows "
+                        "training several-fold (scripts/demo.sh)")
     p.add_argument("--backend", choices=["inline", "process", "ray"], default=None,
                    help="where members train: inline (default for --workers 1), process (default otherwise), ray")
     p.add_argument("--address", default=None, help="Ray cluster address for --backend ray (default: local Ray)")
@@ -113,6 +117,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     from emos_plugin.reference import check_ref_point, env_return_bound
     from emos_plugin.workers import check_parallel
 
+    if args.torch_threads < 0:
+        raise ValueError(f"--torch-threads must be an integer >= 0 (0: torch's default); got {args.torch_threads}")
     config = train_config(args.preset, args.pop_size, _config_overrides(args))
     try:
         check_parallel(args.workers, args.backend, args.address, config.member_normalizers)
@@ -140,6 +146,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.checkpoint_dir is not None:
         check_checkpoint_dir(check_output_dir(args.checkpoint_dir, "--checkpoint-dir"), args.env, args.resume,
                              args.overwrite, args, config.to_dict())
+    if args.torch_threads:
+        import torch
+
+        torch.set_num_threads(args.torch_threads)
     agent = EMOS(args.env, seed=args.seed, pop_size=args.pop_size, num_envs=args.num_envs,
                  steps_per_iteration=args.steps_per_iteration, warmup_iterations=args.warmup_iterations,
                  evolutionary_iterations=args.evolutionary_iterations, gamma=args.gamma,

@@ -122,3 +122,33 @@ def test_env_stack_flag_reaches_the_configuration(tmp_path, monkeypatch, flag, p
     given = {k: v for k, v in seen.items() if k == "env_stack"}
     assert preset_config(preset, 4, **given).env_stack == expected
     assert ("env_stack" in seen) == bool(flag)
+
+
+@pytest.mark.parametrize("flag, expected", [([], [1]), (["--torch-threads", "2"], [2]), (["--torch-threads", "0"], [])])
+def test_torch_threads_are_set_before_the_run_is_built(tmp_path, monkeypatch, flag, expected):
+    import torch
+
+    import emos_plugin
+
+    calls = []
+
+    class Built(Exception):
+        pass
+
+    def fake_emos(*args, **kwargs):
+        raise Built
+
+    monkeypatch.setattr(torch, "set_num_threads", calls.append)
+    monkeypatch.setattr(emos_plugin, "EMOS", fake_emos)
+    with pytest.raises(Built):
+        main(["train", "--env", "mo-hopper-2d-v4", "--steps", "100000", "--out", str(tmp_path / "r"),
+              "--wandb-mode", "disabled", *TINY, *flag])
+    assert calls == expected  # 0 leaves torch's own default
+
+
+def test_negative_torch_threads_are_refused_before_any_folder(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["train", "--env", "mo-hopper-2d-v4", "--steps", "100000", "--out", str(tmp_path / "r"),
+              "--wandb-mode", "disabled", "--torch-threads", "-1"])
+    assert exc.value.code == 2 and "--torch-threads must be an integer >= 0" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
