@@ -156,9 +156,9 @@ def test_parallel_and_sequential_runs_follow_the_same_training_plan(tiny_kwargs,
     plans = {}
     original = EMOS._train_round
 
-    def recording(self, members, iterations):
+    def recording(self, members, iterations, **kwargs):
         plans.setdefault(self.backend, []).append((list(members), int(iterations)))
-        return original(self, members, iterations)
+        return original(self, members, iterations, **kwargs)
 
     monkeypatch.setattr(EMOS, "_train_round", recording)
     runs = {}
