@@ -132,6 +132,17 @@ def parse_param(name: str, table: Any, allowed: set[str], where: str) -> Param:
     return Param(name, kind, low=low, high=high, log=log, step=step, grid=tuple(grid))
 
 
+def _read_toml(path: Path, where: str) -> dict:
+    """A TOML file's tables; ``ValueError`` starting with ``where`` when it is missing or unreadable."""
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise ValueError(f"{where}: no such file") from None
+    except (OSError, tomllib.TOMLDecodeError) as err:
+        raise ValueError(f"{where}: not a readable TOML file ({err})") from None
+
+
 def load_space(path: str | Path | None = None, algo: str = "emos") -> list[Param]:
     """The parameters of a search-space file (default ``configs/tune_space.toml``), checked against
     the keys ``--set ALGO.KEY`` accepts; ``ValueError`` with one line naming the file and parameter."""
@@ -139,13 +150,7 @@ def load_space(path: str | Path | None = None, algo: str = "emos") -> list[Param
 
     path = Path(path) if path is not None else DEFAULT_SPACE
     where = f"--space {path}"
-    try:
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
-    except FileNotFoundError:
-        raise ValueError(f"{where}: no such file") from None
-    except (OSError, tomllib.TOMLDecodeError) as err:
-        raise ValueError(f"{where}: not a readable TOML file ({err})") from None
+    data = _read_toml(path, where)
     unknown = sorted(set(data) - {"params"})
     if unknown:
         raise ValueError(f"{where}: unknown top-level key(s) {unknown}; parameters go in [params.NAME] tables")
@@ -161,13 +166,7 @@ def load_start_points(path: str | Path, space: list[Param]) -> list[dict]:
     (every parameter, each a value it can take), tried first; ``ValueError`` naming the file, point and parameter."""
     path = Path(path)
     where = f"--enqueue {path}"
-    try:
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
-    except FileNotFoundError:
-        raise ValueError(f"{where}: no such file") from None
-    except (OSError, tomllib.TOMLDecodeError) as err:
-        raise ValueError(f"{where}: not a readable TOML file ({err})") from None
+    data = _read_toml(path, where)
     unknown = sorted(set(data) - {"trial"})
     points = data.get("trial")
     if unknown or not isinstance(points, list) or not points:
