@@ -266,23 +266,20 @@ def _check_moppo_values(spec: AlgoSpec) -> None:
         raise ValueError(f"{spec.key}: {err}") from None
 
 
-# The EMOS preset an adapter of benchmarks/adapters/emos.py builds a spec that names none with.
-_ADAPTER_PRESET = {"emos": "default", "moppo-indep": "independent"}
-
-
 def emos_configs(spec: AlgoSpec, env_id: str = "") -> tuple:
     """(:class:`~emos_plugin.EMOSConfig`, :class:`~emos_plugin.learner.LearnerConfig`) that ``EMOS(env_id,
     **spec.params)`` resolves for an EMOS-family spec: its parameters over the code's defaults (preset, EMOSConfig
     fields, the env's ``LEARNER_PRESETS`` entry; ``env_id`` "" takes none). ``ValueError`` on a bad value."""
     import inspect
 
+    from benchmarks.registry import adapters
     from emos_plugin.config import EMOSConfig, preset_config
     from emos_plugin.learner import LEGACY_ARGS, learner_for
 
     params = spec.params
     default_pop = inspect.signature(_algorithm_class(spec.algo).__init__).parameters["pop_size"].default
     config_keys = {f.name for f in fields(EMOSConfig)}
-    config = preset_config(params.get("preset") or _ADAPTER_PRESET.get(spec.algo, "default"),
+    config = preset_config(params.get("preset") or adapters()[spec.algo].default_preset,
                            params.get("pop_size", default_pop),
                            **{k: v for k, v in params.items() if k in config_keys and k != "pop_size"})
     learner = learner_for(env_id, params.get("learner"), **{k: params.get(k) for k in LEGACY_ARGS})

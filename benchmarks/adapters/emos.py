@@ -19,6 +19,7 @@ class EMOSAdapter(Adapter):
     """
 
     protocols = ("frozen-obs",)
+    default_preset = "default"  # the EMOS preset of a section that names none
 
     def __init__(self, spec, env, seed: int):
         super().__init__(spec, env, seed)
@@ -35,8 +36,8 @@ class EMOSAdapter(Adapter):
         """The EMOS instance (subclasses may build another EMOS-like class)."""
         from emos_plugin import EMOS
 
-        return EMOS(self.env.env_id, seed=self.seed, gamma=self.env.gamma, log=False, progress_bar=False,
-                    **self.spec.params)
+        params = {"preset": self.default_preset, **self.spec.params}
+        return EMOS(self.env.env_id, seed=self.seed, gamma=self.env.gamma, log=False, progress_bar=False, **params)
 
     def total_steps(self, steps: int | None, minutes: float | None) -> int:
         """At least the warm-up (EMOS refuses less); a step budget below it is an error."""
@@ -92,9 +93,4 @@ class EMOSAdapter(Adapter):
 class IndependentMOPPOAdapter(EMOSAdapter):
     """The independent-MOPPO control: EMOS's preset "independent" (same warm-up, no selection, no evolution)."""
 
-    def make_agent(self):
-        """EMOS with ``preset="independent"`` unless the section names another."""
-        from emos_plugin import EMOS
-
-        params = {"preset": "independent", **self.spec.params}
-        return EMOS(self.env.env_id, seed=self.seed, gamma=self.env.gamma, log=False, progress_bar=False, **params)
+    default_preset = "independent"
