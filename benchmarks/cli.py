@@ -318,7 +318,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
     budget_tag = f"steps{args.steps}" if args.steps is not None else f"min{args.minutes:g}"
     name = args.study_name or "-".join([args.algo, args.env, budget_tag] + ([args.preset] if args.preset else []))
     settings = tune.study_settings(args.algo, args.env, budget_tag, args.preset, args.seed, space, args.sampler,
-                                   overrides.get(args.algo), resolved_config(base, args.env))
+                                   overrides.get(args.algo),
+                                   {**resolved_config(base, args.env), tune.PROTOCOL: tune.protocol_settings(env)})
     tune.check_storage(args.storage)
     if args.report:
         study = tune.load_study_for_report(args.storage, name)

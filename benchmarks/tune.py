@@ -168,6 +168,12 @@ class _quiet_experimental:
 
 
 RESOLVED = "resolved"  # the settings' key of the base's resolved configuration (benchmarks.config.resolved_config)
+PROTOCOL = "protocol"  # its section of the env's evaluation protocol (benchmarks.config.EnvProtocol)
+
+
+def protocol_settings(env: EnvProtocol) -> dict:
+    """The fields of an env's evaluation protocol a trial's value depends on (all but its thesis-curves file)."""
+    return {k: v for k, v in env.to_dict().items() if k != "thesis_curves"}
 
 
 def study_settings(algo: str, env: str, budget_tag: str, preset: str | None, seed: int, space: list[Param],
@@ -192,7 +198,8 @@ def existing_study_conflict(storage, name: str, settings: dict) -> str | None:
     """Why an existing study of that name cannot be continued with ``settings`` (None: it can, or none exists).
 
     Every key is compared, but ``resolved``: compared field by field when the stored settings have it; settings
-    stored before it existed lack it and are not refused (:func:`run_study` records it and warns)."""
+    stored before it existed lack it and are not refused (:func:`run_study` records it and warns); the same for its
+    ``protocol`` section (the env's evaluation protocol: reference point, episodes, seeds, gamma)."""
     import optuna
 
     summary = _summary(storage, name)
@@ -208,7 +215,10 @@ def existing_study_conflict(storage, name: str, settings: dict) -> str | None:
         return (f"study {name!r} exists with other {', '.join(diff)} "
                 f"(stored: {', '.join(f'{k}={stored.get(k)!r}' for k in diff if k != 'space')}"
                 f"{' and another search space' if 'space' in diff else ''}); use another --study-name")
-    changed = resolved_changes(stored[RESOLVED], settings.get(RESOLVED) or {}) if RESOLVED in stored else []
+    now = settings.get(RESOLVED) or {}
+    if RESOLVED in stored and PROTOCOL not in stored[RESOLVED]:  # recorded before the protocol was: not compared
+        now = {k: v for k, v in now.items() if k != PROTOCOL}
+    changed = resolved_changes(stored[RESOLVED], now) if RESOLVED in stored else []
     if changed:
         return (f"study {name!r} was made with another resolved base configuration (defaults of the code or of "
                 f"configs/algorithms.toml changed since): {'; '.join(changed)} (stored -> now); its trials would "
@@ -282,12 +292,16 @@ def run_study(url: str, name: str, objective: Objective, settings: dict, trials:
     if conflict:
         raise ValueError(conflict)
     summary = _summary(storage, name)
-    unrecorded = summary is not None and RESOLVED in settings and RESOLVED not in summary.user_attrs["tune"]
+    stored = summary.user_attrs["tune"] if summary is not None else None
+    unrecorded = stored is not None and RESOLVED in settings and RESOLVED not in stored
+    no_protocol = (stored is not None and RESOLVED in stored and PROTOCOL in settings.get(RESOLVED, {})
+                   and PROTOCOL not in stored[RESOLVED])
     study = optuna.create_study(storage=storage, study_name=name, direction="maximize", load_if_exists=True)
-    if unrecorded:
-        logger.warning("study %r: its settings had no resolved base configuration; it is recorded now, but its %d "
-                       "earlier trials ran before it was recorded, so a change of the code's defaults before this "
-                       "resume cannot be detected", name, len(study.trials))
+    if unrecorded or no_protocol:
+        what = "resolved base configuration" if unrecorded else "evaluation protocol"
+        logger.warning("study %r: its settings had no %s; it is recorded now, but its %d earlier trials ran before "
+                       "it was recorded, so a change of it before this resume cannot be detected", name, what,
+                       len(study.trials))
     study.set_user_attr("tune", settings)
     for point in start_points:
         study.enqueue_trial(point, skip_if_exists=True)

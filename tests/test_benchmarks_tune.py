@@ -336,7 +336,38 @@ def test_a_study_stored_without_its_resolved_configuration_resumes_and_records_i
     assert "its 2 earlier trials ran before it was recorded" in caplog.text
     study = optuna.load_study(study_name=_STUDY, storage=url)
     assert len(study.trials) == 3
-    assert study.user_attrs["tune"] == {**old, "resolved": resolved_config(resolve_algo("emos", "tiny"), ENV)}
+    resolved = study.user_attrs["tune"]["resolved"]
+    assert {k: v for k, v in resolved.items() if k != "protocol"} == resolved_config(resolve_algo("emos", "tiny"), ENV)
+    assert study.user_attrs["tune"] == {**old, "resolved": resolved}
+
+
+def test_a_study_resumed_with_another_reference_point_is_refused_naming_it(tmp_path, capsys, fake_adapter):
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    assert main(_resume_args(tmp_path, url, 2)) == 0
+    stored = optuna.load_study(study_name=_STUDY, storage=url).user_attrs["tune"]["resolved"]["protocol"]
+    assert stored["env_id"] == ENV and stored["num_episodes"] >= 1 and "thesis_curves" not in stored
+    before = (tmp_path / "s.db").read_bytes()
+    capsys.readouterr()
+    point = [str(v - 7) for v in stored["ref_point"]]
+    with pytest.raises(SystemExit) as exc:
+        main([*_resume_args(tmp_path, url, 3), "--ref-point", *point])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "protocol.ref_point" in err and "(stored -> now)" in err
+    assert (tmp_path / "s.db").read_bytes() == before
+
+
+def test_a_study_stored_without_its_protocol_resumes_and_records_it(tmp_path, caplog, fake_adapter):
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    assert main(_resume_args(tmp_path, url, 2)) == 0
+    study = optuna.load_study(study_name=_STUDY, storage=url)
+    settings = study.user_attrs["tune"]
+    protocol = settings["resolved"].pop("protocol")  # as stored before the protocol was recorded
+    study.set_user_attr("tune", settings)
+    caplog.set_level(logging.WARNING, logger="benchmarks")
+    assert main(_resume_args(tmp_path, url, 3)) == 0
+    assert f"study {_STUDY!r}: its settings had no evaluation protocol" in caplog.text
+    study = optuna.load_study(study_name=_STUDY, storage=url)
+    assert len(study.trials) == 3 and study.user_attrs["tune"]["resolved"]["protocol"] == protocol
 
 
 def test_a_study_resumed_with_unchanged_code_keeps_its_resolved_configuration(tmp_path, caplog, fake_adapter):
