@@ -348,6 +348,12 @@ def env_reward_dim(env_id: str) -> int:
         env.close()
 
 
+# Horizons (environment steps) at which every final evaluation also records how far the discounted returns of each
+# episode's first H rewards lie from the full-length ones, besides the run's own eval_horizon (benchmarks.truncation).
+# Not part of a run's identity: they change no result, only what the record reports.
+TRUNCATION_HORIZONS = (300, 530, 600, 700)
+
+
 PROTOCOL_KEYS = ("gamma", "num_episodes", "num_eum_weights", "num_conditioned_weights",
                  "num_conditioned_weights_intermediate", "eval_seed")
 

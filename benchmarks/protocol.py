@@ -49,34 +49,81 @@ class EnvPool:
         self.envs = []
 
 
+def check_horizons(horizons: Sequence[int]) -> tuple[int, ...]:
+    """``horizons`` as sorted distinct ints; ``ValueError`` naming ``horizons`` unless each is an integer >= 1."""
+    out = []
+    for h in horizons:
+        if isinstance(h, (bool, np.bool_)) or not isinstance(h, (int, np.integer)) or h < 1:
+            raise ValueError(f"horizons must be integers >= 1 (environment steps); got {h!r} in {list(horizons)!r}")
+        out.append(int(h))
+    return tuple(sorted(set(out)))
+
+
+class DiscountedReturns:
+    """Discounted vector returns of ``n`` episodes fed one reward at a time, shape (n, m), and with ``horizons``
+    the discounted return of each episode's first H rewards for each H (an episode shorter than H: its full return).
+
+    A horizon-H return is the running return snapshot taken right after the episode's H-th reward, so it costs
+    one dictionary look-up per step; rewards in the env's units, horizons in environment steps (integers >= 1).
+    """
+
+    def __init__(self, n: int, m: int, gamma: float, horizons: Sequence[int] = ()):
+        self.gamma = float(gamma)
+        self.full, self.discount = np.zeros((n, m)), np.ones(n)
+        self.lengths = np.zeros(n, dtype=np.int64)
+        self.horizons = check_horizons(horizons)
+        self._slot = {h: k for k, h in enumerate(self.horizons)}
+        self._cut = np.zeros((len(self.horizons), n, m))
+
+    def add(self, j: int, reward: np.ndarray) -> None:
+        """Add the next reward of episode ``j`` (discounted by gamma^t, t its step index from 0)."""
+        self.full[j] += self.discount[j] * np.asarray(reward, dtype=np.float64)
+        self.discount[j] *= self.gamma
+        self.lengths[j] += 1
+        if self._slot:
+            k = self._slot.get(int(self.lengths[j]))
+            if k is not None:
+                self._cut[k, j] = self.full[j]
+
+    def truncated(self) -> dict[int, np.ndarray]:
+        """Per horizon H, the discounted returns of the first H rewards of every episode, shape (n, m)."""
+        return {h: np.where((self.lengths < h)[:, None], self.full, self._cut[k]) for h, k in self._slot.items()}
+
+
 def rollout(act: BatchPolicy, num_policies: int, pool: EnvPool, num_episodes: int, gamma: float,
-            seed: int) -> np.ndarray:
+            seed: int, horizons: Sequence[int] | None = None) -> np.ndarray | tuple[np.ndarray, dict[int, np.ndarray]]:
     """Discounted raw vector returns of ``num_policies`` policies x ``num_episodes`` episodes, shape (P, E, m).
 
     All P*E episodes run side by side, one ``act`` call per step; episode e of every policy starts
-    from ``reset(seed=seed + e)``; actions are clipped to the action space.
+    from ``reset(seed=seed + e)``; actions are clipped to the action space. With ``horizons`` (environment
+    steps, integers >= 1) also returns, per horizon H, the discounted returns of the first H rewards of the
+    same episodes, shape (P, E, m) (an episode shorter than H: its full return): what an evaluation that stops
+    every episode after H steps gives for a deterministic policy, without extra env steps.
     """
     if num_policies < 1 or num_episodes < 1:
         raise ValueError(f"num_policies and num_episodes must be >= 1; got {num_policies}, {num_episodes}")
     P, E = int(num_policies), int(num_episodes)
+    acc_horizons = () if horizons is None else check_horizons(horizons)
     envs = pool.get(P * E)
     low, high = envs[0].action_space.low, envs[0].action_space.high
     m = envs[0].unwrapped.reward_space.shape[0]
     obs = np.stack([np.asarray(env.reset(seed=seed + (j % E))[0], dtype=np.float64) for j, env in enumerate(envs)])
     index = np.repeat(np.arange(P), E)
-    returns, discount = np.zeros((P * E, m)), np.ones(P * E)
+    acc = DiscountedReturns(P * E, m, gamma, acc_horizons)
     active = np.ones(P * E, dtype=bool)
     while active.any():
         rows = np.flatnonzero(active)
         actions = np.asarray(act(obs[rows], index[rows]), dtype=np.float32).reshape(len(rows), -1)
         for a, j in zip(actions, rows):
             o, r, terminated, truncated, _ = envs[j].step(np.clip(a, low, high))
-            returns[j] += discount[j] * np.asarray(r, dtype=np.float64)
-            discount[j] *= gamma
+            acc.add(j, r)
             obs[j] = o
             if terminated or truncated:
                 active[j] = False
-    return returns.reshape(P, E, -1)
+    returns = acc.full.reshape(P, E, -1)
+    if horizons is None:
+        return returns
+    return returns, {h: cut.reshape(P, E, -1) for h, cut in acc.truncated().items()}
 
 
 def pareto_front(points: Sequence[np.ndarray] | np.ndarray) -> np.ndarray:

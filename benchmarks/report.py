@@ -19,6 +19,7 @@ from benchmarks.protocol import igd_to, pareto_front
 from benchmarks.provenance import stack_versions
 from benchmarks.store import ResultsStore, atomic_write_text
 from benchmarks.tables import candidates_note, curve_label, paired_table, runs_table, summary_table, t_critical
+from benchmarks.truncation import truncation_table
 
 logger = logging.getLogger(__name__)
 THESIS_DIR = Path(__file__).resolve().parents[2] / "shared" / "reference" / "thesis-curves"
@@ -397,6 +398,8 @@ def build_report(dirs: str | Path | list, out: str | Path | None = None, thesis_
             parts += [f"### {env}, {budget}", "", f"![curves]({c.name})", "", f"![fronts]({f.name})", ""]
         parts += [candidates_note(ev, budget), summary_table(rules, runs, budget),
                   paired_table(rules, budget, family=family, runs=runs), runs_table(ev, runs, budget, rules)]
+    truncation = truncation_table(records)  # "" for records written before the field existed
+    parts += [truncation] if truncation else []
     parts.insert(parts.index(versions_note(records)) + 1, family_section(family))
     if cross_budget:
         parts.insert(parts.index(versions_note(records)) + 2, cross_budget_section(rules, records, cross_budget))

@@ -11,7 +11,7 @@ import shutil
 import time
 import traceback
 from dataclasses import asdict, dataclass, field
-from functools import partial
+from functools import cached_property, partial
 from pathlib import Path
 from typing import Callable
 
@@ -23,6 +23,7 @@ from benchmarks.archive import population_entry
 from benchmarks.config import AlgoSpec, EnvProtocol, config_hash
 from benchmarks.protocol import EnvPool, front_metrics, pareto_front, rollout
 from benchmarks.provenance import code_version
+from benchmarks.truncation import horizons_for, truncation_errors, truncation_field
 
 logger = logging.getLogger(__name__)
 PACKAGES = ("emos-plugin", "morl-baselines", "mo-gymnasium", "gymnasium", "mujoco", "torch", "numpy", "wandb")
@@ -119,6 +120,12 @@ class Evaluator:
         self.peak_rss_mb = _rss_mb()
         self.last_step = -1
         self.loads = [_load()]
+        self.truncation: dict[str, dict] = {}  # protocol -> truncation errors of the last evaluated step's rollouts
+
+    @cached_property
+    def horizons(self) -> tuple[int, ...]:
+        """Horizons (env steps) whose truncated returns every rollout also accumulates (:mod:`benchmarks.truncation`)."""
+        return horizons_for(self.adapter.eval_horizon())
 
     def train_seconds(self) -> float:
         """Seconds spent training so far (evaluation excluded)."""
@@ -158,10 +165,12 @@ class Evaluator:
         start = time.perf_counter()
         train_s = self.train_seconds()
         env, rows = self.task.env, []
+        self.truncation = {}
         for protocol, cand in self.adapter.candidates(final=final).items():
             if isinstance(cand, tuple):
                 act, n = cand
-                returns = rollout(act, n, self.pool, env.num_episodes, env.gamma, env.eval_seed)
+                returns, cut = rollout(act, n, self.pool, env.num_episodes, env.gamma, env.eval_seed, self.horizons)
+                self.truncation[protocol] = truncation_errors(returns, cut)
                 points = returns.mean(axis=1)
             else:
                 points = np.asarray(cand, dtype=np.float64)
@@ -287,6 +296,8 @@ def run_one(task: RunTask, on_eval: EvalHook | None = None) -> dict:
                            step, total)
         record["ended_before_budget"] = bool(short)
         final = evaluator.evaluate(step, final=True)
+        if evaluator.truncation:  # the final rows' rollouts (also when they reuse the last intermediate point)
+            record["truncation"] = truncation_field(task.env.gamma, adapter.eval_horizon(), evaluator.truncation)
         record.update(status="finished", global_step=step, train_steps=adapter.train_steps(),
                       algo_summary=adapter.summary(),
                       eval_steps=adapter.eval_steps(),

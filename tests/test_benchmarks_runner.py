@@ -37,6 +37,8 @@ def test_every_algorithm_on_a_tiny_step_budget(algo, protocols):
     evals = rec["evaluations"]
     assert {e["protocol"] for e in evals} == protocols
     assert sum(e["final"] for e in evals) == len(protocols)  # exactly one final point per protocol
+    # every protocol evaluated by the rollout records its truncation error (PGMORL's raw-obs points are its own)
+    assert set(rec["truncation"]["protocols"]) == protocols - {"raw-obs"}
     steps = sorted({e["global_step"] for e in evals})
     assert steps[-1] == rec["global_step"]
     for e in evals:

@@ -95,6 +95,10 @@ class Adapter:
         apart from the rest (or every candidate is the current policy, as for a conditioned policy)."""
         return None
 
+    def eval_horizon(self) -> int | None:
+        """Steps after which the algorithm's own evaluation episodes stop (None: they run to their end)."""
+        return None
+
     def summary(self) -> dict:
         """Algorithm-specific facts about the finished run, stored in its record (plain values)."""
         return {}

@@ -71,6 +71,10 @@ class EMOSAdapter(Adapter):
         """The current population: the last ``len(agents)`` candidates."""
         return len(self.agent.agents)
 
+    def eval_horizon(self) -> int | None:
+        """EMOS's resolved ``eval_horizon`` (its own evaluations' episode cut, env steps; None: full length)."""
+        return self.agent.config.eval_horizon
+
     def member_stats(self) -> list:
         """Frozen training statistics of every current member (its own, or the shared ones of preset "thesis")."""
         return [self.agent.member_obs_stats(i) for i in range(len(self.agent.agents))]
