@@ -84,13 +84,13 @@ def test_truncated_rollout_equals_a_horizon_h_evaluation_of_the_same_networks():
 
 
 def test_truncation_errors_hand_computed():
-    # 2 policies x 2 episodes x 2 objectives; mean full returns per policy: (10, -4) and (2, 0)
-    full = np.array([[[9.0, -4.0], [11.0, -4.0]], [[2.0, 1.0], [2.0, -1.0]]])
-    cut = np.array([[[9.0, -3.0], [10.0, -4.0]], [[2.0, 1.0], [2.0, -1.0]]])  # means (9.5, -3.5) and (2, 0)
+    # 2 policies x 2 episodes x 2 objectives; mean full returns per policy: (10, -4) and (0.5, 0)
+    full = np.array([[[9.0, -4.0], [11.0, -4.0]], [[0.5, 1.0], [0.5, -1.0]]])
+    cut = np.array([[[9.0, -3.0], [10.0, -4.0]], [[0.4, 1.0], [0.4, -1.0]]])  # means (9.5, -3.5) and (0.4, 0)
     e = truncation_errors(full, {5: cut, 50: full})
-    # |9.5 - 10| / 10 = 0.05, |-3.5 + 4| / 4 = 0.125, policy 1: 0 and 0 (0 / the 1e-9 floor); median of
-    # (0.05, 0.125, 0, 0) = 0.025
-    assert e["5"] == {"max_rel_error": pytest.approx(0.125), "median_rel_error": pytest.approx(0.025),
+    # |9.5 - 10| / 10 = 0.05, |-3.5 + 4| / 4 = 0.125, |0.4 - 0.5| / 0.5 = 0.2, 0 / (the 1e-9 floor) = 0;
+    # median of (0.05, 0.125, 0.2, 0) = (0.05 + 0.125) / 2 = 0.0875; largest absolute error 0.5
+    assert e["5"] == {"max_rel_error": pytest.approx(0.2), "median_rel_error": pytest.approx(0.0875),
                       "max_abs_error": pytest.approx(0.5), "policies": 2, "episodes": 2}
     assert e["50"]["max_rel_error"] == 0.0 and e["50"]["max_abs_error"] == 0.0
 
