@@ -70,24 +70,29 @@ class DiscountedReturns:
     def __init__(self, n: int, m: int, gamma: float, horizons: Sequence[int] = ()):
         self.gamma = float(gamma)
         self.full, self.discount = np.zeros((n, m)), np.ones(n)
-        self.lengths = np.zeros(n, dtype=np.int64)
+        self._lengths = [0] * n  # python ints: the per-step update stays cheap
         self.horizons = check_horizons(horizons)
         self._slot = {h: k for k, h in enumerate(self.horizons)}
         self._cut = np.zeros((len(self.horizons), n, m))
+
+    @property
+    def lengths(self) -> np.ndarray:
+        """Rewards added so far per episode (environment steps), shape (n,)."""
+        return np.array(self._lengths, dtype=np.int64)
 
     def add(self, j: int, reward: np.ndarray) -> None:
         """Add the next reward of episode ``j`` (discounted by gamma^t, t its step index from 0)."""
         self.full[j] += self.discount[j] * np.asarray(reward, dtype=np.float64)
         self.discount[j] *= self.gamma
-        self.lengths[j] += 1
-        if self._slot:
-            k = self._slot.get(int(self.lengths[j]))
-            if k is not None:
-                self._cut[k, j] = self.full[j]
+        t = self._lengths[j] = self._lengths[j] + 1
+        k = self._slot.get(t)
+        if k is not None:
+            self._cut[k, j] = self.full[j]
 
     def truncated(self) -> dict[int, np.ndarray]:
         """Per horizon H, the discounted returns of the first H rewards of every episode, shape (n, m)."""
-        return {h: np.where((self.lengths < h)[:, None], self.full, self._cut[k]) for h, k in self._slot.items()}
+        short = self.lengths[:, None]
+        return {h: np.where(short < h, self.full, self._cut[k]) for h, k in self._slot.items()}
 
 
 def rollout(act: BatchPolicy, num_policies: int, pool: EnvPool, num_episodes: int, gamma: float,
