@@ -1,8 +1,6 @@
 """Truncated discounted returns of the protocol's rollouts: hand-computed sums, the same numbers as a horizon-H
 evaluation, the run record's ``truncation`` entry and the report's table."""
 
-import dataclasses
-
 import numpy as np
 import pytest
 import torch
@@ -168,3 +166,35 @@ def test_the_runner_records_the_final_evaluations_truncation_error(tmp_path):
     loaded = ResultsStore(tmp_path).load(rec["run_id"])
     assert loaded["truncation"] == field
     assert "| mo-hopper-2d-v4 | steps600 | EMOS | frozen-obs | 5 (eval_horizon) | 1 |" in truncation_table([loaded])
+
+
+def test_a_final_point_that_reuses_the_last_evaluation_keeps_its_truncation_errors():
+    from benchmarks.adapters.base import Adapter
+    from benchmarks.runner import Evaluator
+    from tests.test_benchmarks_runner import task
+
+    class StillAdapter(Adapter):
+        """One policy that always acts 0 (hopper's episodes still outlast 2 steps); own horizon 2."""
+
+        def candidates(self, final=True):
+            return {"frozen-obs": (lambda obs, index: np.zeros((len(obs), 3), dtype=np.float32), 1)}
+
+        def eval_horizon(self):
+            return 2
+
+        def train_steps(self):
+            return 0
+
+    t = task("capql")  # its env protocol (2 episodes); the adapter is the one above
+    ev = Evaluator(t, StillAdapter(t.algo, t.env, 0))
+    try:
+        ev.evaluate(100)
+        first = ev.truncation
+        steps = ev.pool.count.steps
+        assert list(first["frozen-obs"]) == ["2", "300", "530", "600", "700"]
+        assert first["frozen-obs"]["2"]["max_abs_error"] > 0.0
+        ev.evaluate(100, final=True)  # nothing trained since: the rows (and their rollouts) are reused
+        assert ev.pool.count.steps == steps and ev.truncation is first
+        assert [r["final"] for r in ev.rows] == [True]
+    finally:
+        ev.pool.close()
