@@ -95,7 +95,7 @@ class EMOS(Generation, MemberExecution, RunLogging, RunState, PGMORL):
         device: Union[th.device, str] = "cpu",
         group: Optional[str] = None,
         *,
-        learner: Union[LearnerConfig, dict, None] = None,
+        learner: Union[LearnerConfig, dict, str, None] = None,
         wandb_mode: Optional[str] = None,
         wandb_dir: Optional[str] = None,
         wandb_tags: Optional[List[str]] = None,
@@ -118,7 +118,8 @@ class EMOS(Generation, MemberExecution, RunLogging, RunState, PGMORL):
         Args (beyond PGMORL's):
             learner: the base learner, a :class:`emos_plugin.learner.LearnerConfig` (complete) or a dict
                 of its fields on top of the env's entry of :data:`emos_plugin.learner.LEARNER_PRESETS`
-                (default: that entry, else morl-baselines' MOPPO values).
+                (default: that entry, else morl-baselines' MOPPO values), or a name: "morl-baselines" (those
+                values whatever the env) or an env id of LEARNER_PRESETS.
             wandb_mode: "online", "offline" or "disabled"; default: ``$WANDB_MODE`` or "offline".
             wandb_dir: folder of the wandb run files (default: wandb's, ./wandb).
             wandb_tags: tags of the wandb run.

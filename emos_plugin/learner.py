@@ -235,20 +235,31 @@ class LearnerConfig:
             (d.actor_hidden, d.critic_hidden, d.activation, d.ortho_init)
 
 
-def learner_for(env_id: str, learner: Union[LearnerConfig, Mapping[str, Any], None] = None,
+MORL_BASELINES = "morl-baselines"  # the learner name of LearnerConfig's defaults (morl-baselines' MOPPO values)
+
+
+def learner_for(env_id: str, learner: Union[LearnerConfig, Mapping[str, Any], str, None] = None,
                 **explicit: Any) -> LearnerConfig:
     """The learner of a run: LearnerConfig's defaults, the env's :data:`LEARNER_PRESETS` entry, then ``learner``,
     then ``explicit`` (EMOS's PGMORL-style arguments that were given; None values are ignored).
 
     A :class:`LearnerConfig` instance is complete: the env preset does not apply under it. A dict
-    overrides the env preset field by field. ``net_arch`` sets both the actor's and the critic's widths.
+    overrides the env preset field by field. A name picks a learner whatever the env: ``"morl-baselines"``
+    (LearnerConfig's defaults, no preset) or an env id of :data:`LEARNER_PRESETS` (that env's entry).
+    ``net_arch`` sets both the actor's and the critic's widths.
     """
     if isinstance(learner, LearnerConfig):
         values = learner.to_dict()
     elif learner is None or isinstance(learner, Mapping):
         values = {**LearnerConfig().to_dict(), **LEARNER_PRESETS.get(env_id, {}), **dict(learner or {})}
+    elif isinstance(learner, str):
+        if learner != MORL_BASELINES and learner not in LEARNER_PRESETS:
+            raise _bad("learner", f"{MORL_BASELINES!r} or an env of LEARNER_PRESETS ({sorted(LEARNER_PRESETS)})",
+                       learner)
+        values = {**LearnerConfig().to_dict(), **LEARNER_PRESETS.get(learner, {})}
     else:
-        raise ValueError(f"learner must be a LearnerConfig, a dict of its fields or None; got {type(learner).__name__}")
+        raise ValueError("learner must be a LearnerConfig, a dict of its fields, a learner name or None; got "
+                         f"{type(learner).__name__}")
     given = {k: v for k, v in explicit.items() if v is not None}
     unknown = set(given) - set(LEGACY_ARGS)
     if unknown:

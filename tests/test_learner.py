@@ -91,6 +91,16 @@ def test_learner_precedence_and_env_presets(monkeypatch):
     assert L.learner_for("tuned-env", None, learning_rate=None).learning_rate == 5e-4  # None: not given
 
 
+def test_a_learner_name_picks_a_learner_whatever_the_env(monkeypatch):
+    monkeypatch.setattr(L, "LEARNER_PRESETS", {"tuned-env": {"learning_rate": 5e-4, "activation": "relu"}})
+    assert L.learner_for("tuned-env", "morl-baselines") == L.LearnerConfig()  # the preset does not apply
+    other = L.learner_for("unknown-env", "tuned-env", update_epochs=3)  # another env's entry, explicit args win
+    assert (other.learning_rate, other.activation, other.update_epochs) == (5e-4, "relu", 3)
+    with pytest.raises(ValueError, match=r"learner must be 'morl-baselines' or an env of LEARNER_PRESETS "
+                                         r"\(\['tuned-env'\]\); got 'zoo'"):
+        L.learner_for("tuned-env", "zoo")
+
+
 def test_emos_consults_the_env_preset_and_explicit_args_win(monkeypatch):
     monkeypatch.setattr(L, "LEARNER_PRESETS", {ENV: {"learning_rate": 5e-4, "update_epochs": 3}})
     agent = EMOS(ENV, seed=0, **{**SMALL, "update_epochs": None})
