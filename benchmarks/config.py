@@ -114,6 +114,16 @@ def variant_bases(base: str | list[str]) -> list[str]:
     return [base] if isinstance(base, str) else list(base)
 
 
+def variant_params(body: dict, bases: list[str], base: str) -> dict:
+    """A variant's values for ``base``: its body, where a table named after one of its bases (e.g.
+    ``[variants.NAME.pgmorl-frozen]``) holds that base's own values, merged over the rest for it only."""
+    shared = {k: v for k, v in body.items() if k not in bases}
+    own = body.get(base, {})
+    if not isinstance(own, dict):
+        raise ValueError(f"variant values under {base!r} must be a table of {base}'s values; got {own!r}")
+    return _merge(shared, own)
+
+
 def resolve_algo(name: str, preset: str | None = None, overrides: dict | None = None,
                  config_dir: Path | None = None) -> AlgoSpec:
     """Resolve an algorithm name of :mod:`benchmarks.registry` or ``BASE@VARIANT`` into an :class:`AlgoSpec`."""
@@ -131,8 +141,10 @@ def resolve_algo(name: str, preset: str | None = None, overrides: dict | None = 
         if variant not in variants:
             raise ValueError(f"unknown variant {variant!r} of {base!r} in --algos; known variants: {sorted(variants)}")
         vparams = dict(variants[variant])
-        if base not in variant_bases(vparams.pop("base", base)):
+        bases = variant_bases(vparams.pop("base", base))
+        if base not in bases:
             raise ValueError(f"variant {variant!r} is defined for another base algorithm than {base!r}")
+        vparams = variant_params(vparams, bases, base)
     if preset is not None and preset not in cfg.get("presets", {}):
         raise ValueError(f"unknown --preset {preset!r}; known: {sorted(cfg.get('presets', {}))}")
     merged = _section(cfg, base, preset)
@@ -208,6 +220,8 @@ def allowed_keys(algo: str) -> dict[str, set[str]]:
     if base == "emos":
         from emos_plugin.config import EMOSConfig
         params |= {f.name for f in fields(EMOSConfig)}
+    if algo == "pgmorl-frozen":  # its members' learner (benchmarks/adapters/pgmorl_learner.py)
+        params |= {"learner"}
     train = set() if fixed["train"] is None else _named_parameters(cls, "train") - fixed["train"]
     return {"params": params, "train": train, "bench": set(_BENCH_KEYS_OF.get(base, BENCH_KEYS))}
 
@@ -252,6 +266,11 @@ def _check_moppo_values(spec: AlgoSpec) -> None:
 
     from emos_plugin.config import check_moppo_batch
 
+    if spec.algo == "pgmorl-frozen" and "learner" in spec.params:  # its members' learner, batch rule included
+        from benchmarks.adapters.pgmorl_learner import resolve_learner
+
+        resolve_learner("", spec.params, spec.key)
+        return
     defaults = {k: p.default for k, p in inspect.signature(_algorithm_class(spec.algo).__init__).parameters.items()}
     value = {k: spec.params.get(k, defaults.get(k)) for k in ("num_envs", "steps_per_iteration", "num_minibatches")}
     try:

@@ -6,6 +6,8 @@
 - ``pgmorl-frozen``: the same, except that its own evaluation (the one that fills its archive,
   performance buffer and prediction model) normalizes observations with the frozen training
   statistics (``emos_plugin.evaluation``), as EMOS does.
+  With a ``learner`` table in its section (variants ``pgmorl-frozen@zoo-learner``, ``pgmorl-frozen@tuned``)
+  its members are ``ConfiguredMOPPO`` of that learner (:class:`FrozenPGMORLAdapter` gives the rule).
 - ``pgmorl@origin0`` (a variant, configs/algorithms.toml): origin 0, the configuration of the
   benchmark's first tables.
 """
@@ -50,14 +52,18 @@ def _hooked_class():
             statistics each copy was trained with are snapshotted when it enters the archive."""
             for ind in self.archive.individuals:
                 if getattr(ind, "bench_obs_stats", None) is None:
-                    stats = stats or training_obs_stats(self.env)
+                    stats = stats or self.member_obs_stats()
                     ind.bench_obs_stats = stats
+
+        def member_obs_stats(self):
+            """The frozen observation normalization of the members' (shared) training env now."""
+            return training_obs_stats(self.env)
 
     return HookedPGMORL
 
 
 def _frozen_class():
-    from emos_plugin.evaluation import evaluate_networks, training_obs_stats
+    from emos_plugin.evaluation import evaluate_networks
 
     base = _hooked_class()
 
@@ -74,24 +80,84 @@ def _frozen_class():
         frozen_eval_episodes: int = 5
         frozen_eval_deterministic: bool = True
         frozen_eval_calls: int = 0
+        eval_gamma: float | None = None  # discount of the own evaluation; None: PGMORL's gamma
 
         def _PGMORL__eval_all_agents(self, eval_env, evaluations_before_train, ref_point,
                                      known_pareto_front=None, add_to_prediction: bool = True) -> None:
-            stats = training_obs_stats(self.env)
+            stats = self.member_obs_stats()
             self.frozen_eval_calls += 1
             seed = (self.seed or 0) + 10_000 * self.frozen_eval_calls
+            gamma = self.gamma if self.eval_gamma is None else self.eval_gamma
             returns = evaluate_networks([a.networks for a in self.agents], self.env_id, stats,
-                                        self.frozen_eval_episodes, self.gamma, seed, self.frozen_eval_deterministic)
+                                        self.frozen_eval_episodes, gamma, seed, self.frozen_eval_deterministic)
             for i, agent in enumerate(self.agents):
                 value = returns[i].mean(axis=0)
                 self.population.add(agent, value)
                 self.archive.add(agent, value)
                 if add_to_prediction:
-                    self.predictor.add(agent.weights.detach().cpu().numpy(), evaluations_before_train[i], value)
+                    self.predictor.add(self.predictor_weight(agent), evaluations_before_train[i], value)
                 evaluations_before_train[i] = value
             self.snapshot_archive_stats(stats)
 
+        def predictor_weight(self, agent) -> np.ndarray:
+            """The weight the prediction model records for ``agent``'s last training: MOPPO's scalarization weight."""
+            return agent.weights.detach().cpu().numpy()
+
     return FrozenPGMORL
+
+
+def _learner_class():
+    from emos_plugin.learner import LearnerConfig, LearnerNet, build_learner, configure_env
+    from emos_plugin.normalization import NormalizerState
+
+    base = _frozen_class()
+
+    class LearnerPGMORL(base):
+        """PGMORL-frozen whose members are :class:`~emos_plugin.learner.ConfiguredMOPPO` of one ``learner``.
+
+        PGMORL's ``__init__`` runs with the learner's MOPPO arguments (``legacy_args``) at the training
+        discount and builds its env, performance buffer, predictor and stock members; the members are then
+        replaced (as EMOS replaces them): on PGMORL's own MOPPONets when the learner's networks are
+        MOPPONet's (the same random draws; initial log-std set), else on fresh
+        :class:`~emos_plugin.learner.LearnerNet`. They share PGMORL's env, whose normalization and clipping
+        :func:`~emos_plugin.learner.configure_env` sets. Schedule, selection, prediction model, archive and
+        copies (``ConfiguredMOPPO.__deepcopy__``) are PGMORL's. Its own evaluation discounts with the run's
+        ``gamma``, clips observations at the learner's ``obs_clip``, and the prediction model records each
+        member's nominal weight (under ``scalarization="raw"`` MOPPO's weight is its per-iteration conversion).
+        """
+
+        def __init__(self, env_id: str, origin: np.ndarray, learner: LearnerConfig, gamma: float, **kwargs):
+            train_gamma = learner.training_gamma(gamma)
+            super().__init__(env_id, origin, gamma=train_gamma, **learner.legacy_args(), **kwargs)
+            self.learner, self.eval_gamma, self.train_gamma = learner, float(gamma), train_gamma
+            configure_env(self.env, learner)
+            nets = self.learner_networks()
+            self.networks = nets
+            self.agents = [build_learner(i, nets[i], a.np_weights, self.env, learner, train_gamma, self.log,
+                                         self.device, self.seed, self.np_random) for i, a in enumerate(self.agents)]
+
+        def learner_networks(self) -> list:
+            """One actor-critic per member: PGMORL's MOPPONets (default networks) or LearnerNets."""
+            lrn = self.learner
+            if not lrn.default_network():
+                return [LearnerNet(self.observation_shape, self.action_space.shape, self.reward_dim, lrn).to(self.device)
+                        for _ in range(self.pop_size)]
+            import torch
+
+            with torch.no_grad():
+                for net in self.networks:
+                    net.actor_logstd.fill_(float(lrn.log_std_init))
+            return list(self.networks)
+
+        def member_obs_stats(self):
+            """The training env's frozen observation normalization with the learner's observation clip."""
+            return self.learner.obs_stats(NormalizerState.capture(self.env))
+
+        def predictor_weight(self, agent) -> np.ndarray:
+            """The member's nominal weight (``np_weights``; MOPPO's own weight under "normalized")."""
+            return np.asarray(agent.np_weights, dtype=np.float32).copy()
+
+    return LearnerPGMORL
 
 
 @register("pgmorl", "PGMORL")
@@ -105,9 +171,17 @@ class PGMORLAdapter(Adapter):
         super().__init__(spec, env, seed)
         params = dict(spec.params)
         origin = self.origin(params.pop("origin", None))
+        params = self.agent_params(params)  # bad values refused here, before any env exists
         cls = self.agent_class()
         with contextlib.redirect_stdout(io.StringIO()), counted_moppo_envs(self.train_count):
             self.agent = cls(env.env_id, origin, seed=seed, gamma=env.gamma, log=False, **params)
+
+    def agent_params(self, params: dict) -> dict:
+        """PGMORL's constructor arguments of the section (``origin`` taken); a ``learner`` is refused here."""
+        if "learner" in params:
+            raise ValueError(f"{self.spec.key}: PGMORL as morl-baselines launches it takes no learner; "
+                             "pgmorl-frozen does (a `learner` table of emos_plugin.learner.LearnerConfig fields)")
+        return params
 
     def agent_class(self) -> type:
         """The PGMORL class to build."""
@@ -154,12 +228,10 @@ class PGMORLAdapter(Adapter):
 
     def candidates(self, final: bool = True) -> dict:
         """Archive copies (each with its own snapshot of statistics) + current agents; PGMORL's own evaluations."""
-        from emos_plugin.evaluation import training_obs_stats
-
         a = self.agent
         archived = list(a.archive.individuals)
         nets = [p.networks for p in archived] + [m.networks for m in a.agents]
-        current = training_obs_stats(a.env)
+        current = a.member_obs_stats()
         stats = [getattr(p, "bench_obs_stats", None) or current for p in archived] + [current] * len(a.agents)
         out = {"frozen-obs": (network_policies(nets, stats), len(nets))}
         if "raw-obs" in self.protocols:
@@ -173,13 +245,35 @@ class PGMORLAdapter(Adapter):
 
 @register("pgmorl-frozen", "PGMORL-frozen")
 class FrozenPGMORLAdapter(PGMORLAdapter):
-    """PGMORL whose own evaluation uses frozen training statistics (see :func:`_frozen_class`)."""
+    """PGMORL whose own evaluation uses frozen training statistics (see :func:`_frozen_class`).
+
+    With a ``learner`` table in its section its members are :class:`~emos_plugin.learner.ConfiguredMOPPO` of
+    the learner that :func:`benchmarks.adapters.pgmorl_learner.resolve_learner` resolves: the env's
+    ``LEARNER_PRESETS`` entry, then the table, then PGMORL's own learner arguments of the section
+    (``num_envs``, ``steps_per_iteration``, ``num_minibatches``, ...), which win, as EMOS's do for EMOS; a
+    field the table and such an argument set to different values is refused (``ValueError``), as are unknown
+    fields and bad values, before any env is built (:func:`_learner_class`). Without one, PGMORL's stock MOPPO
+    members with its arguments, as before.
+    """
 
     protocols = ("frozen-obs",)
+    learner = None  # the resolved LearnerConfig, or None (stock MOPPO members)
+
+    def agent_params(self, params: dict) -> dict:
+        """PGMORL's other arguments; with a ``learner`` table, the resolved learner as ``learner``."""
+        from benchmarks.adapters.pgmorl_learner import resolve_learner
+
+        rest, self.learner = resolve_learner(self.env.env_id, params, self.spec.key)
+        return rest if self.learner is None else {**rest, "learner": self.learner}
 
     def agent_class(self) -> type:
-        """:class:`FrozenPGMORL` with the episodes / determinism of ``bench``."""
-        cls = _frozen_class()
+        """:class:`FrozenPGMORL` (or, with a learner, :class:`LearnerPGMORL`) with the episodes / determinism of
+        ``bench``."""
+        cls = _frozen_class() if self.learner is None else _learner_class()
         cls.frozen_eval_episodes = int(self.spec.bench.get("eval_episodes", 5))
         cls.frozen_eval_deterministic = bool(self.spec.bench.get("deterministic_eval", True))
         return cls
+
+    def summary(self) -> dict:
+        """With a learner, the resolved learner (the report refuses to merge different ones under one label)."""
+        return {} if self.learner is None else {"config": {"learner": self.learner.to_dict()}}
