@@ -121,9 +121,11 @@ def _learner_class():
         MOPPONet's (the same random draws; initial log-std set), else on fresh
         :class:`~emos_plugin.learner.LearnerNet`. They share PGMORL's env, whose normalization and clipping
         :func:`~emos_plugin.learner.configure_env` sets. Schedule, selection, prediction model, archive and
-        copies (``ConfiguredMOPPO.__deepcopy__``) are PGMORL's. Its own evaluation discounts with the run's
-        ``gamma``, clips observations at the learner's ``obs_clip``, and the prediction model records each
-        member's nominal weight (under ``scalarization="raw"`` MOPPO's weight is its per-iteration conversion).
+        copies are PGMORL's; a copy (``ConfiguredMOPPO.__deepcopy__``) keeps the member's seed, where a stock
+        MOPPO copy falls back to MOPPO's default seed 42 for its env resets and minibatch order. Its own
+        evaluation discounts with the run's ``gamma``, clips observations at the learner's ``obs_clip``, and
+        the prediction model records each member's nominal weight (under ``scalarization="raw"`` MOPPO's
+        weight is its per-iteration conversion, :func:`~emos_plugin.learner.effective_weight`).
         """
 
         def __init__(self, env_id: str, origin: np.ndarray, learner: LearnerConfig, gamma: float, **kwargs):
