@@ -267,3 +267,32 @@ def test_zoo_learner_run_finishes_with_its_learner_recorded():
     learner = rec["algo_summary"]["config"]["learner"]
     assert (learner["actor_hidden"], learner["scalarization"], learner["obs_clip"]) == ([256, 256], "raw", 5)
     assert rec["eval_steps"] > 0 and rec["train_steps"] >= 730 * 0.8
+
+
+def test_zoo_learner_variant_gives_pgmorl_frozen_emos_s_learner_on_pgmorl_s_m1_steps():
+    from benchmarks.adapters.pgmorl_learner import resolve_learner
+    from benchmarks.config import emos_configs
+
+    pg, emos = resolve_algo("pgmorl-frozen@zoo-learner", "m1"), resolve_algo("emos@zoo-learner", "m1")
+    control = resolve_algo("moppo-indep@zoo-learner-training", "m1")
+    learner = resolve_learner(ENV, pg.params)[1]
+    assert learner == emos_configs(emos, ENV)[1] == emos_configs(control, ENV)[1]
+    assert (learner.actor_hidden, learner.activation, learner.gamma, learner.steps_per_iteration) == \
+        ((256, 256), "relu", 0.98, 512)
+    # the table under the variant's pgmorl-frozen key is PGMORL-frozen's only
+    assert (emos.params["warmup_iterations"], emos.params["evolutionary_iterations"]) == (40, 8)
+    assert "pgmorl-frozen" not in emos.params and "pgmorl-frozen" not in pg.params
+    stock = resolve_algo("pgmorl-frozen", "m1").params
+
+    def steps(p, key):
+        return p[key] * p["pop_size"] * p["num_envs"] * p["steps_per_iteration"]
+    for key in ("warmup_iterations", "evolutionary_iterations"):  # the same env steps per warm-up and generation
+        assert steps(pg.params, key) == steps(stock, key)
+
+
+def test_a_variant_table_of_a_base_must_be_a_table(tmp_path):
+    (tmp_path / "algorithms.toml").write_text('[pgmorl]\n[variants.x]\nbase = ["emos", "pgmorl-frozen"]\n'
+                                              '"pgmorl-frozen" = 3\n')
+    with pytest.raises(ValueError, match="variant values under 'pgmorl-frozen' must be a table"):
+        resolve_algo("pgmorl-frozen@x", config_dir=tmp_path)
+    assert "pgmorl-frozen" not in resolve_algo("emos@x", config_dir=tmp_path).params
