@@ -16,6 +16,7 @@ from morl_baselines.single_policy.ser.mo_ppo import MOPPO, MOPPONet
 from mo_gymnasium.wrappers import MONormalizeReward
 
 import benchmarks.adapters
+import benchmarks.adapters.pgmorl
 from benchmarks.config import parse_overrides, resolve_algo, validate_spec
 from benchmarks.runner import run_one, seed_everything
 from emos_plugin.learner import LEARNER_PRESETS, ConfiguredMOPPO, LearnerNet
@@ -130,7 +131,7 @@ def generation():
     return {"adapter": adapter, "used": used, "parents": parents, "offspring": offspring}
 
 
-def test_archive_and_offspring_copies_keep_the_learner(generation):
+def test_archive_and_offspring_copies_keep_the_learner(generation, monkeypatch):
     a, learner = generation["adapter"].agent, generation["adapter"].learner
     assert len(a.archive.individuals) > 0
     for copy in list(a.archive.individuals) + list(a.population.individuals):
@@ -146,6 +147,11 @@ def test_archive_and_offspring_copies_keep_the_learner(generation):
     assert a.member_obs_stats().clip == 5.0  # the frozen evaluation clips at the learner's obs_clip
     # and discounts with the run's gamma, not the learner's training gamma 0.98
     assert EVAL_CALLS and all(c == {"gamma": 0.99, "clip": 5.0} for c in EVAL_CALLS)
+    # the benchmark's candidates: archive copies and current members, all at the learner's clip
+    monkeypatch.setattr(benchmarks.adapters.pgmorl, "network_policies", lambda nets, stats: (nets, stats))
+    (nets, stats), count = generation["adapter"].candidates()["frozen-obs"]
+    assert count == len(a.archive.individuals) + len(a.agents) == len(stats)
+    assert all(s.clip == 5.0 for s in stats)
 
 
 def test_raw_scalarization_weight_is_the_effective_weight_of_the_members_normalizer(generation):
