@@ -196,7 +196,8 @@ def test_tuned_with_empty_presets_draws_the_stock_networks(monkeypatch):
     assert all(type(m) is ConfiguredMOPPO for m in tuned.agents) and all(type(m) is MOPPO for m in stock.agents)
     for s, t in zip(stock.agents, tuned.agents):
         assert s.networks.state_dict().keys() == t.networks.state_dict().keys()
-        assert all(torch.equal(x, y) for x, y in zip(s.networks.state_dict().values(), t.networks.state_dict().values()))
+        pairs = zip(s.networks.state_dict().values(), t.networks.state_dict().values())
+        assert all(torch.equal(x, y) for x, y in pairs)
         np.testing.assert_array_equal(s.np_weights, t.np_weights)
 
 

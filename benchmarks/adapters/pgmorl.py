@@ -16,13 +16,18 @@ from __future__ import annotations
 
 import contextlib
 import io
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
 from benchmarks.adapters.base import Adapter, BudgetReached, Hook, counted_makes, counted_moppo_envs
 from benchmarks.protocol import network_policies
 from benchmarks.registry import register
+
+if TYPE_CHECKING:
+    from morl_baselines.single_policy.ser.mo_ppo import MOPPO, MOPPONet
+
+    from emos_plugin.normalization import ObservationStats
 
 
 def _hooked_class():
@@ -47,7 +52,7 @@ def _hooked_class():
             PGMORL._PGMORL__eval_all_agents(self, *args, **kwargs)
             self.snapshot_archive_stats()
 
-        def snapshot_archive_stats(self, stats=None) -> None:
+        def snapshot_archive_stats(self, stats: ObservationStats | None = None) -> None:
             """Archived copies share the live training env (MOPPO.__deepcopy__), so the observation
             statistics each copy was trained with are snapshotted when it enters the archive."""
             for ind in self.archive.individuals:
@@ -55,7 +60,7 @@ def _hooked_class():
                     stats = stats or self.member_obs_stats()
                     ind.bench_obs_stats = stats
 
-        def member_obs_stats(self):
+        def member_obs_stats(self) -> ObservationStats:
             """The frozen observation normalization of the members' (shared) training env now."""
             return training_obs_stats(self.env)
 
@@ -99,7 +104,7 @@ def _frozen_class():
                 evaluations_before_train[i] = value
             self.snapshot_archive_stats(stats)
 
-        def predictor_weight(self, agent) -> np.ndarray:
+        def predictor_weight(self, agent: MOPPO) -> np.ndarray:
             """The weight the prediction model records for ``agent``'s last training: MOPPO's scalarization weight."""
             return agent.weights.detach().cpu().numpy()
 
@@ -138,12 +143,12 @@ def _learner_class():
             self.agents = [build_learner(i, nets[i], a.np_weights, self.env, learner, train_gamma, self.log,
                                          self.device, self.seed, self.np_random) for i, a in enumerate(self.agents)]
 
-        def learner_networks(self) -> list:
+        def learner_networks(self) -> list[MOPPONet]:
             """One actor-critic per member: PGMORL's MOPPONets (default networks) or LearnerNets."""
             lrn = self.learner
             if not lrn.default_network():
-                return [LearnerNet(self.observation_shape, self.action_space.shape, self.reward_dim, lrn).to(self.device)
-                        for _ in range(self.pop_size)]
+                shape = (self.observation_shape, self.action_space.shape, self.reward_dim)
+                return [LearnerNet(*shape, lrn).to(self.device) for _ in range(self.pop_size)]
             import torch
 
             with torch.no_grad():
@@ -151,11 +156,11 @@ def _learner_class():
                     net.actor_logstd.fill_(float(lrn.log_std_init))
             return list(self.networks)
 
-        def member_obs_stats(self):
+        def member_obs_stats(self) -> ObservationStats:
             """The training env's frozen observation normalization with the learner's observation clip."""
             return self.learner.obs_stats(NormalizerState.capture(self.env))
 
-        def predictor_weight(self, agent) -> np.ndarray:
+        def predictor_weight(self, agent: MOPPO) -> np.ndarray:
             """The member's nominal weight (``np_weights``; MOPPO's own weight under "normalized")."""
             return np.asarray(agent.np_weights, dtype=np.float32).copy()
 
