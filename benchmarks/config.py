@@ -305,11 +305,32 @@ def emos_configs(spec: AlgoSpec, env_id: str = "") -> tuple:
     return config, learner
 
 
+def scheduled_params(spec: AlgoSpec, env_id: str) -> dict:
+    """The parameters an EMOS-family spec, or a ``pgmorl-frozen`` one with a ``learner`` table, builds its agent
+    with on ``env_id``: ``spec.params`` with the warm-up and generation counts of
+    :func:`benchmarks.schedule.schedule_counts` (stated for 8,192-step iterations when the spec does not set the
+    iteration size, rescaled to its learner's); other specs' unchanged. ``ValueError`` on a bad learner value."""
+    from benchmarks.schedule import schedule_counts
+
+    if _SAME_KEYS_AS.get(spec.algo, spec.algo) != "emos" and not (spec.algo == "pgmorl-frozen"
+                                                                  and "learner" in spec.params):
+        return dict(spec.params)
+    return {**spec.params, **schedule_counts(spec.params, env_id)}
+
+
+SCHEDULE = "schedule"  # the section of a resolved configuration with the counts the agent is built with
+
+
 def resolved_config(spec: AlgoSpec, env_id: str) -> dict:
-    """``{"emos": EMOSConfig fields, "learner": LearnerConfig fields}`` of :func:`emos_configs` as plain JSON
-    values (lists for tuples): the full configuration an EMOS-family spec trains with on ``env_id``."""
+    """``{"emos": EMOSConfig fields, "learner": LearnerConfig fields, "schedule": warm-up and generation
+    iterations}`` of :func:`emos_configs` and :func:`scheduled_params` as plain JSON values (lists for tuples; a count
+    left to the budget is None): the full configuration an EMOS-family spec trains with on ``env_id``."""
+    from benchmarks.schedule import SCHEDULE_FIELDS
+
     config, learner = emos_configs(spec, env_id)
-    return json.loads(json.dumps({"emos": config.to_dict(), "learner": learner.to_dict()}))
+    params = scheduled_params(spec, env_id)
+    schedule = {name: params.get(name) for name in SCHEDULE_FIELDS}
+    return json.loads(json.dumps({"emos": config.to_dict(), "learner": learner.to_dict(), SCHEDULE: schedule}))
 
 
 def resolved_changes(stored: dict, now: dict) -> list[str]:

@@ -217,33 +217,3 @@ def grid_space(space: list[Param]) -> dict[str, list]:
 def space_fingerprint(space: list[Param]) -> list[dict]:
     """Plain form of a space (stored with a study, compared on resume)."""
     return [asdict(p) | {"choices": list(p.choices), "grid": list(p.grid)} for p in space]
-
-
-SCHEDULE_FIELDS = ("warmup_iterations", "evolutionary_iterations")
-
-
-def _batch(params: dict) -> int:
-    """Env steps of one MOPPO iteration of a member: num_envs x steps_per_iteration (flat names win over the
-    ``learner`` table, as in EMOS; LearnerConfig's defaults where neither gives them)."""
-    from emos_plugin.learner import LearnerConfig
-
-    learner, default = params.get("learner") or {}, LearnerConfig()
-    envs = params.get("num_envs", learner.get("num_envs", default.num_envs))
-    steps = params.get("steps_per_iteration", learner.get("steps_per_iteration", default.steps_per_iteration))
-    return int(envs) * int(steps)
-
-
-def keep_schedule_in_steps(params: dict, base: dict, drawn: dict) -> dict:
-    """``params`` with the base's warm-up and generation lengths rescaled to the same env steps when the trial's
-    ``drawn`` values change the iteration's size (num_envs x steps_per_iteration): a 512-step trial then
-    warms up, and is evaluated, as often per env step as the base, instead of 4x as often. A length the trial
-    draws itself, or one the base leaves to the budget (absent or None), is kept; each length stays >= 1."""
-    old, new = _batch(base), _batch(params)
-    if old == new:
-        return params
-    out = dict(params)
-    for name in SCHEDULE_FIELDS:
-        if name in drawn or base.get(name) is None:
-            continue
-        out[name] = max(1, round(int(base[name]) * old / new))
-    return out

@@ -19,9 +19,11 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
-from benchmarks.config import CONFIG_DIR, AlgoSpec, EnvProtocol, resolve_algo, resolved_changes, validate_spec
+from benchmarks.config import (CONFIG_DIR, SCHEDULE, AlgoSpec, EnvProtocol, resolve_algo, resolved_changes,
+                               validate_spec)
 from benchmarks.runner import RunTask, run_one
-from benchmarks.space import Param, grid_space, keep_schedule_in_steps, nest_params, space_fingerprint
+from benchmarks.schedule import keep_schedule_in_steps
+from benchmarks.space import Param, grid_space, nest_params, space_fingerprint
 from emos_plugin import lifecycle
 
 logger = logging.getLogger(__name__)
@@ -49,7 +51,8 @@ class Objective:
     def task(self, params: dict) -> RunTask:
         """The benchmark run of ``params`` (checked as the runner's ``--set`` would be); the base's warm-up and
         generation lengths keep their env steps when ``params`` change the iteration's size."""
-        nested = keep_schedule_in_steps(nest_params(params, self.base.params), self.base.params, params)
+        nested = keep_schedule_in_steps(nest_params(params, self.base.params), self.base.params, params,
+                                        self.env.env_id)
         spec = replace(self.base, params=nested)
         validate_spec(spec)
         return RunTask(algo=spec, env=self.env, seed=self.seed, steps=self.steps, minutes=self.minutes,
@@ -169,6 +172,9 @@ class _quiet_experimental:
 
 RESOLVED = "resolved"  # the settings' key of the base's resolved configuration (benchmarks.config.resolved_config)
 PROTOCOL = "protocol"  # its section of the env's evaluation protocol (benchmarks.config.EnvProtocol)
+# Sections of the resolved configuration recorded later than the rest (with what they hold): a study stored
+# without one resumes, is not compared on it, and records it (with a warning).
+LATER_SECTIONS = {PROTOCOL: "evaluation protocol", SCHEDULE: "iteration schedule"}
 
 
 def protocol_settings(env: EnvProtocol) -> dict:
@@ -199,7 +205,8 @@ def existing_study_conflict(storage, name: str, settings: dict) -> str | None:
 
     Every key is compared, but ``resolved``: compared field by field when the stored settings have it; settings
     stored before it existed lack it and are not refused (:func:`run_study` records it and warns); the same for its
-    ``protocol`` section (the env's evaluation protocol: reference point, episodes, seeds, gamma)."""
+    :data:`LATER_SECTIONS`: ``protocol`` (the env's evaluation protocol: reference point, episodes, seeds, gamma)
+    and ``schedule`` (the warm-up and generation iterations the base trains with on the env)."""
     import optuna
 
     summary = _summary(storage, name)
@@ -215,15 +222,22 @@ def existing_study_conflict(storage, name: str, settings: dict) -> str | None:
         return (f"study {name!r} exists with other {', '.join(diff)} "
                 f"(stored: {', '.join(f'{k}={stored.get(k)!r}' for k in diff if k != 'space')}"
                 f"{' and another search space' if 'space' in diff else ''}); use another --study-name")
-    now = settings.get(RESOLVED) or {}
-    if RESOLVED in stored and PROTOCOL not in stored[RESOLVED]:  # recorded before the protocol was: not compared
-        now = {k: v for k, v in now.items() if k != PROTOCOL}
+    now = {k: v for k, v in (settings.get(RESOLVED) or {}).items()
+           if k not in _unrecorded_sections(stored, settings)}  # recorded before the section was: not compared
     changed = resolved_changes(stored[RESOLVED], now) if RESOLVED in stored else []
     if changed:
         return (f"study {name!r} was made with another resolved base configuration (defaults of the code or of "
                 f"configs/algorithms.toml changed since): {'; '.join(changed)} (stored -> now); its trials would "
                 f"mix both: use another --study-name, or resume it with the code it was made with")
     return None
+
+
+def _unrecorded_sections(stored: dict, settings: dict) -> list[str]:
+    """The :data:`LATER_SECTIONS` that ``settings``' resolved configuration has and the stored one (which has one)
+    lacks."""
+    if RESOLVED not in stored:
+        return []
+    return [k for k in LATER_SECTIONS if k in settings.get(RESOLVED, {}) and k not in stored[RESOLVED]]
 
 
 def done_trials(study) -> int:
@@ -294,11 +308,10 @@ def run_study(url: str, name: str, objective: Objective, settings: dict, trials:
     summary = _summary(storage, name)
     stored = summary.user_attrs["tune"] if summary is not None else None
     unrecorded = stored is not None and RESOLVED in settings and RESOLVED not in stored
-    no_protocol = (stored is not None and RESOLVED in stored and PROTOCOL in settings.get(RESOLVED, {})
-                   and PROTOCOL not in stored[RESOLVED])
+    missing = ["resolved base configuration"] if unrecorded else \
+        [LATER_SECTIONS[k] for k in _unrecorded_sections(stored or {}, settings)]
     study = optuna.create_study(storage=storage, study_name=name, direction="maximize", load_if_exists=True)
-    if unrecorded or no_protocol:
-        what = "resolved base configuration" if unrecorded else "evaluation protocol"
+    for what in missing:
         logger.warning("study %r: its settings had no %s; it is recorded now, but its %d earlier trials ran before "
                        "it was recorded, so a change of it before this resume cannot be detected", name, what,
                        len(study.trials))

@@ -118,15 +118,17 @@ def test_zoo_learner_variant_builds_rl_zoo_halfcheetah_ppo_on_the_m1_schedule(al
     assert (got.ent_coef, got.vf_coef, got.max_grad_norm) == (4.01762e-4, 0.58096, 0.8)
     assert agent.gamma == 0.99  # the protocol's evaluation discount is not the training one
     # warm-up and generations span the same env steps per member as the m1 preset's rows
-    batch, m1_batch = 4 * 512, m1.params["num_envs"] * m1.params["steps_per_iteration"]
+    from benchmarks.schedule import REFERENCE_BATCH
+
+    batch, m1_batch = 4 * 512, REFERENCE_BATCH  # the m1 preset's counts are stated for 4 x 2048-step iterations
     assert spec.params["warmup_iterations"] * batch == m1.params["warmup_iterations"] * m1_batch
     assert spec.params["evolutionary_iterations"] * batch == m1.params["evolutionary_iterations"] * m1_batch
 
 
 def test_a_trial_with_shorter_iterations_keeps_the_base_schedule_in_env_steps():
-    from benchmarks.space import keep_schedule_in_steps
+    from benchmarks.schedule import keep_schedule_in_steps
 
-    base = resolve_algo("moppo-indep", "m1").params  # 4 envs x 2048 steps, warm-up 10, generations of 1
+    base = resolve_algo("moppo-indep", "m1").params  # LearnerConfig's 4 envs x 2048 steps, warm-up 10, generations of 1
     objective = tune.Objective(base=resolve_algo("moppo-indep", "m1"), env=tiny_env(ENV), space=(), steps=1000)
     for drawn, warm, gen in (({"steps_per_iteration": 512}, 40, 4), ({"steps_per_iteration": 1024}, 20, 2),
                              ({"steps_per_iteration": 2048}, 10, 1)):

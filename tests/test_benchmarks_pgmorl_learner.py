@@ -291,8 +291,8 @@ def test_zoo_learner_variant_gives_pgmorl_frozen_emos_s_learner_on_pgmorl_s_m1_s
     assert "pgmorl-frozen" not in emos.params and "pgmorl-frozen" not in pg.params
     stock = resolve_algo("pgmorl-frozen", "m1").params
 
-    def steps(p, key):
-        return p[key] * p["pop_size"] * p["num_envs"] * p["steps_per_iteration"]
+    def steps(p, key):  # PGMORL's default rollout (4 x 2048) where a section sets none
+        return p[key] * p["pop_size"] * p.get("num_envs", 4) * p.get("steps_per_iteration", 2048)
     for key in ("warmup_iterations", "evolutionary_iterations"):  # the same env steps per warm-up and generation
         assert steps(pg.params, key) == steps(stock, key)
 

@@ -370,6 +370,22 @@ def test_a_study_stored_without_its_protocol_resumes_and_records_it(tmp_path, ca
     assert len(study.trials) == 3 and study.user_attrs["tune"]["resolved"]["protocol"] == protocol
 
 
+def test_a_study_stored_without_its_schedule_resumes_and_records_it(tmp_path, caplog, fake_adapter):
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    assert main(_resume_args(tmp_path, url, 2)) == 0
+    study = optuna.load_study(study_name=_STUDY, storage=url)
+    settings = study.user_attrs["tune"]
+    schedule = settings["resolved"].pop("schedule")  # as stored before the schedule was recorded
+    assert schedule == {"warmup_iterations": 1, "evolutionary_iterations": 1}  # preset tiny
+    study.set_user_attr("tune", settings)
+    caplog.set_level(logging.WARNING, logger="benchmarks")
+    assert main(_resume_args(tmp_path, url, 3)) == 0
+    assert f"study {_STUDY!r}: its settings had no iteration schedule" in caplog.text
+    assert "evaluation protocol" not in caplog.text
+    study = optuna.load_study(study_name=_STUDY, storage=url)
+    assert len(study.trials) == 3 and study.user_attrs["tune"]["resolved"]["schedule"] == schedule
+
+
 def test_a_study_resumed_with_unchanged_code_keeps_its_resolved_configuration(tmp_path, caplog, fake_adapter):
     url = f"sqlite:///{tmp_path / 's.db'}"
     assert main(_resume_args(tmp_path, url, 2)) == 0
@@ -396,7 +412,9 @@ def test_the_resolved_configuration_is_what_the_adapter_builds(monkeypatch, algo
     adapter.spec, adapter.env, adapter.seed = spec, tiny_env(ENV), 0
     agent = adapter.make_agent()
     resolved = resolved_config(spec, ENV)
-    assert resolved == json.loads(json.dumps({"emos": agent.config.to_dict(), "learner": agent.learner.to_dict()}))
+    schedule = {"warmup_iterations": agent.warmup_iterations, "evolutionary_iterations": agent.evolutionary_iterations}
+    assert resolved == json.loads(json.dumps({"emos": agent.config.to_dict(), "learner": agent.learner.to_dict(),
+                                              "schedule": schedule}))
     assert resolved["learner"]["ent_coef"] == 0.01 and resolved["emos"]["evolution"] == (algo == "emos")
 
 

@@ -33,10 +33,12 @@ class EMOSAdapter(Adapter):
                              "several runs side by side with the runner's --workers instead")
 
     def make_agent(self):
-        """The EMOS instance (subclasses may build another EMOS-like class)."""
+        """The EMOS instance (subclasses may build another EMOS-like class), with the spec's warm-up and
+        generation counts for its learner's iteration size on this env (:func:`benchmarks.config.scheduled_params`)."""
+        from benchmarks.config import scheduled_params
         from emos_plugin import EMOS
 
-        params = {"preset": self.default_preset, **self.spec.params}
+        params = {"preset": self.default_preset, **scheduled_params(self.spec, self.env.env_id)}
         return EMOS(self.env.env_id, seed=self.seed, gamma=self.env.gamma, log=False, progress_bar=False, **params)
 
     def total_steps(self, steps: int | None, minutes: float | None) -> int:

@@ -259,7 +259,9 @@ class FrozenPGMORLAdapter(PGMORLAdapter):
     ``LEARNER_PRESETS`` entry, then the table, then PGMORL's own learner arguments of the section
     (``num_envs``, ``steps_per_iteration``, ``num_minibatches``, ...), which win, as EMOS's do for EMOS; a
     field the table and such an argument set to different values is refused (``ValueError``), as are unknown
-    fields and bad values, before any env is built (:func:`_learner_class`). Without one, PGMORL's stock MOPPO
+    fields and bad values, before any env is built (:func:`_learner_class`). Its warm-up and generation counts
+    follow :mod:`benchmarks.schedule`'s rule (stated for 8,192-step iterations when the section sets neither
+    ``num_envs`` nor ``steps_per_iteration``, rescaled to the learner's). Without one, PGMORL's stock MOPPO
     members with its arguments, as before.
     """
 
@@ -267,11 +269,15 @@ class FrozenPGMORLAdapter(PGMORLAdapter):
     learner = None  # the resolved LearnerConfig, or None (stock MOPPO members)
 
     def agent_params(self, params: dict) -> dict:
-        """PGMORL's other arguments; with a ``learner`` table, the resolved learner as ``learner``."""
+        """PGMORL's other arguments; with a ``learner`` table, the resolved learner as ``learner`` and the warm-up
+        and generation counts for its iteration size (:func:`benchmarks.schedule.schedule_counts`)."""
         from benchmarks.adapters.pgmorl_learner import resolve_learner
+        from benchmarks.schedule import schedule_counts
 
         rest, self.learner = resolve_learner(self.env.env_id, params, self.spec.key)
-        return rest if self.learner is None else {**rest, "learner": self.learner}
+        if self.learner is None:
+            return rest
+        return {**rest, **schedule_counts(params, self.env.env_id), "learner": self.learner}
 
     def agent_class(self) -> type:
         """:class:`FrozenPGMORL` (or, with a learner, :class:`LearnerPGMORL`) with the episodes / determinism of

@@ -9,10 +9,12 @@ control resolve theirs by (:func:`emos_plugin.learner.learner_for`):
     ``num_minibatches``, ``update_epochs``, ``learning_rate``, ``anneal_lr``, ``clip_coef``, ``ent_coef``,
     ``vf_coef``, ``clip_vloss``, ``max_grad_norm``, ``norm_adv``, ``target_kl``, ``gae``, ``gae_lambda``).
 
-So PGMORL's arguments win (the rollout of ``[pgmorl]`` and of the presets, 4 envs x 2,048 steps by
-default, as ``[emos]``'s win for EMOS), and a section's learner is the one an EMOS section with the same
-keys trains with. A field set both in the table and as PGMORL's argument must have one value there
-(``net_arch`` is both widths); different values are refused (``ValueError`` naming both). Without a
+So PGMORL's arguments win where a section or preset gives them (the tiny and laptop presets' rollouts,
+``pgmorl-frozen@zoo-learner``'s), as an EMOS section's win for EMOS, and a section's learner is the one an EMOS
+section with the same keys trains with. ``[pgmorl]`` itself sets no rollout (PGMORL's defaults, 4 envs x 2,048
+steps, are LearnerConfig's), so ``pgmorl-frozen@tuned`` trains with the env's rollout; the warm-up and generation
+counts of a section without its own rollout are rescaled to the learner's (:mod:`benchmarks.schedule`). A field
+set both in the table and as PGMORL's argument must have one value there (``net_arch`` is both widths); different values are refused (``ValueError`` naming both). Without a
 ``learner`` key nothing changes: PGMORL builds morl-baselines' MOPPO from its own arguments.
 """
 
