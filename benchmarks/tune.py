@@ -15,11 +15,11 @@ import multiprocessing as mp
 import os
 import re
 import sqlite3
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Callable
 
-from benchmarks.config import (CONFIG_DIR, SCHEDULE, AlgoSpec, EnvProtocol, resolve_algo, resolved_changes,
+from benchmarks.config import (CONFIG_DIR, SCHEDULE, AlgoSpec, EnvProtocol, resolved_changes,
                                validate_spec)
 from benchmarks.runner import RunTask, run_one
 from benchmarks.schedule import keep_schedule_in_steps
@@ -451,6 +451,20 @@ def _toml_value(value, exact: bool = False) -> str:
     return json.dumps(str(value))
 
 
+def learner_table(params: dict) -> dict:
+    """``params`` with every flat learner field (``steps_per_iteration``, ``update_epochs``, ...) moved into its
+    ``learner`` table: a written variant is then a learner, and a spec of it that sets no rollout of its own
+    keeps the trial's warm-up and generations in env steps (benchmarks.schedule)."""
+    from emos_plugin.learner import LearnerConfig
+
+    names = {f.name for f in fields(LearnerConfig)}
+    flat = {k: v for k, v in params.items() if k in names}
+    out = {k: v for k, v in params.items() if k not in names}
+    if flat or "learner" in params:
+        out["learner"] = {**flat, **dict(params.get("learner") or {})}
+    return out
+
+
 def write_variant(study, variant: str, url: str, command: str, path: Path = TUNED_FILE,
                   base: str | list[str] = "emos") -> Path:
     """The best trial's parameters as ``[variants.VARIANT]`` of ``path`` (other variants of the file kept);
@@ -466,7 +480,7 @@ def write_variant(study, variant: str, url: str, command: str, path: Path = TUNE
              + (f" --preset {settings['preset']}" if settings.get("preset") else ""),
              f"# command: {command}",
              f"[variants.{variant}]", f"base = {_toml_value(base)}"]
-    nested = nest_params(best.params)
+    nested = learner_table(nest_params(best.params))
     lines += [f"{k} = {_toml_value(v)}" for k, v in nested.items() if k != "learner"]
     if "learner" in nested:
         lines.append("learner = { " + ", ".join(f"{k} = {_toml_value(v)}" for k, v in nested["learner"].items()) + " }")

@@ -90,6 +90,33 @@ def test_tuned_learner_variant_serves_emos_and_the_control(tmp_path, fake_adapte
     assert "--algos moppo-indep@learner-x emos@learner-x" in (tmp_path / "tuned.toml").read_text()
 
 
+def test_a_written_variant_is_a_learner_on_the_trials_schedule_in_env_steps(tmp_path):
+    """A best trial that drew a 512-step rollout: the variant carries it in its learner table, so under m1 the
+    control warms up 4 x 10 = 40 iterations and trains 4 x 1 per generation, as its trial did."""
+    params = {"steps_per_iteration": 512, "update_epochs": 11, "learner.actor_hidden": "64,64",
+              "learner.scalarization": "raw"}
+    assert tune.learner_table(nest_params(params)) == {"learner": {"steps_per_iteration": 512, "update_epochs": 11,
+                                                                   "actor_hidden": [64, 64], "scalarization": "raw"}}
+    assert tune.learner_table({"pop_size": 2}) == {"pop_size": 2}
+    study = optuna.create_study(direction="maximize")
+    study.add_trial(optuna.trial.create_trial(params=params, value=1.0, distributions={
+        "steps_per_iteration": optuna.distributions.CategoricalDistribution([512, 2048]),
+        "update_epochs": optuna.distributions.IntDistribution(5, 20),
+        "learner.actor_hidden": optuna.distributions.CategoricalDistribution(["64,64", "256,256"]),
+        "learner.scalarization": optuna.distributions.CategoricalDistribution(["normalized", "raw"])}))
+    study.set_user_attr("tune", {"preset": "m1", "budget": "steps1000000", "seed": 100, "env": ENV})
+    shutil.copy(CONFIG_DIR / "algorithms.toml", tmp_path / "algorithms.toml")
+    tune.write_variant(study, "learner-y", "sqlite:///x.db", "cmd", tmp_path / "tuned.toml", ["moppo-indep", "emos"])
+    from benchmarks.config import resolved_config
+
+    control = resolved_config(resolve_algo("moppo-indep@learner-y", "m1", config_dir=tmp_path), ENV)
+    assert (control["learner"]["steps_per_iteration"], control["learner"]["update_epochs"]) == (512, 11)
+    trial = tune.Objective(base=resolve_algo("moppo-indep", "m1"), env=tiny_env(ENV), space=(), steps=1000,
+                           eval_every_steps=200, run_fn=run_one, code={"tag": "test"}).task(params)
+    assert control["schedule"] == resolved_config(trial.algo, ENV)["schedule"] == \
+        {"warmup_iterations": 40, "evolutionary_iterations": 4}
+
+
 def test_tune_cli_takes_the_control_and_its_learner_space(tmp_path, capsys, fake_adapter):  # noqa: F811
     url = f"sqlite:///{tmp_path / 's.db'}"
     assert main(["tune", "--algo", "moppo-indep", "--env", ENV, "--trials", "2", "--steps", "1000", "--preset", "tiny",
