@@ -190,9 +190,14 @@ WIDTH_FIELDS = ("actor_hidden", "critic_hidden")
 
 def nest_params(params: dict, base: dict | None = None) -> dict:
     """A trial's values as constructor arguments: ``learner.FIELD`` values go into the ``learner`` table
-    (over ``base``'s), widths given as ``"256,256"`` become lists."""
+    (over ``base``'s; a base's learner name becomes its full table), widths given as ``"256,256"`` become lists."""
     out = dict(base or {})
-    learner = dict(out.get("learner") or {})
+    learner = out.get("learner") or {}
+    if isinstance(learner, str):  # a learner name: all its fields, so the trial's values go on top of that learner
+        from emos_plugin.learner import learner_for
+
+        learner = json.loads(json.dumps(learner_for("", learner).to_dict()))
+    learner = dict(learner)
     for name, value in params.items():
         if not name.startswith("learner."):
             out[name] = value

@@ -198,3 +198,13 @@ def test_tune_set_fixes_the_base_of_every_trial_and_is_part_of_the_study(tmp_pat
             main(args + extra)
         assert exc.value.code == 2 and needle in capsys.readouterr().err
     assert (tmp_path / "s.db").read_bytes() == before
+
+
+def test_a_trial_on_a_named_learner_goes_on_top_of_that_learner(monkeypatch):
+    from emos_plugin import learner as L
+
+    monkeypatch.setitem(L.LEARNER_PRESETS, ENV, {"learning_rate": 5e-4})
+    nested = nest_params({"learner.scalarization": "raw"}, {"learner": "morl-baselines", "pop_size": 1})
+    assert nested["pop_size"] == 1 and nested["learner"]["scalarization"] == "raw"
+    resolved = L.learner_for(ENV, nested["learner"])
+    assert resolved == L.LearnerConfig(scalarization="raw")  # the env's preset does not come back
