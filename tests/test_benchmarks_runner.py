@@ -97,8 +97,12 @@ def test_emos_variant_and_failure_is_recorded():
     from emos_plugin.config import EMOSConfig
 
     config = dict(rec["algo_summary"]["config"])
-    learner = config.pop("learner")
+    learner, schedule = config.pop("learner"), config.pop("schedule")
     assert config == EMOSConfig(adaptive_mutation=False, adaptive_novelty=False).to_dict()
+    from benchmarks.config import resolved_config, resolve_algo
+
+    spec = resolve_algo("emos@intermediate", "tiny")
+    assert schedule == resolved_config(spec, rec["task"]["env"]["env_id"])["schedule"]  # what it trained on
     assert learner["scalarization"] == "normalized" and learner["num_envs"] == rec["task"]["algo"]["params"]["num_envs"]
     bad = run_one(task("emos", overrides={"emos": {"num_parents": 1}}))
     assert bad["status"] == "failed" and "num_parents" in bad["error"] and "Traceback" in bad["traceback"]

@@ -84,7 +84,8 @@ class EMOSAdapter(Adapter):
 
     def summary(self) -> dict:
         """EMOS's own counts (evaluation steps, generations, children dominated by a parent or kept, final
-        population) and its resolved configuration (the report refuses to merge different ones under one label)."""
+        population) and its resolved configuration with the schedule it trained on (warm-up iterations per
+        member, MOPPO iterations per generation; the report refuses to merge different ones under one label)."""
         a = self.agent
         ev = np.asarray(a.evaluations, dtype=np.float64)
         return {"eval_steps": int(a.eval_steps), "generations": int(a.generation), "preset": a.preset,
@@ -92,7 +93,9 @@ class EMOSAdapter(Adapter):
                 "children_accepted_share": a.children_accepted_share(),
                 "population": ev.tolist(), "population_range": np.ptp(ev, axis=0).tolist(),
                 "archive_size": len(a.archive.evaluations), "timings": dict(a.timings),
-                "config": {**a.config.to_dict(), "learner": a.learner.to_dict()}}
+                "config": {**a.config.to_dict(), "learner": a.learner.to_dict(),
+                           "schedule": {"warmup_iterations": int(a.warmup_iterations),
+                                        "evolutionary_iterations": int(a.evolutionary_iterations)}}}
 
 
 @register("moppo-indep", "MOPPO-indep")
