@@ -57,11 +57,17 @@ def check_resume(ckpt: dict, args: argparse.Namespace, config: dict, allow_chang
     --warmup-iterations, --evolutionary-iterations or of any learner setting (a checkpoint of an API run with
     another learner) is refused unless ``allow_changes``
     (--allow-config-change); the library logs the changes when it restores the checkpoint. Another
-    --env-stack than the checkpoint's (``"per-env"`` for one written without the entry) is always refused.
+    --env-stack than the checkpoint's (``"per-env"`` for one written without the entry) is always refused, and so
+    is a checkpoint whose members a subclass's own ``make_learner`` built (the command line trains MOPPO members).
     """
     from emos_plugin.learner import learner_for
-    from emos_plugin.persistence import check_env_stack, comparable_args, refuse_or_log_differences, run_differences
+    from emos_plugin.persistence import (DEFAULT_LEARNER, check_env_stack, check_learner, comparable_args,
+                                         refuse_or_log_differences, run_differences)
 
+    try:
+        check_learner(ckpt, DEFAULT_LEARNER, "emos train")  # the command line trains EMOS's own (MOPPO) members
+    except ValueError as err:
+        raise ValueError(f"--resume: {err}") from None
     saved = comparable_args(ckpt["init_args"]) if isinstance(ckpt.get("init_args"), dict) else {}
     sizes = {"pop_size": ("--pop-size", args.pop_size), "learner.num_envs": ("--num-envs", args.num_envs),
              "learner.steps_per_iteration": ("--steps-per-iteration", args.steps_per_iteration)}

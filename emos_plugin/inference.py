@@ -234,12 +234,16 @@ class Population:
         """Members of a checkpoint (file, folder with latest.pt, or a dict from ``read_checkpoint``), without building EMOS.
 
         Evaluations are the ones stored: the last evaluation of the run (during the warm-up, the one at
-        step 0); :meth:`reevaluate` measures them anew.
+        step 0); :meth:`reevaluate` measures them anew. The networks are rebuilt as MOPPO's
+        (:class:`~emos_plugin.learner.LearnerNet`), so a checkpoint whose members a subclass's own
+        ``make_learner`` built is refused (:class:`~emos_plugin.persistence.CheckpointError`, a ``ValueError``)
+        before any network is built: load it with that class and take :meth:`from_emos`.
         """
         from emos_plugin import persistence as P
 
         _check_member_set(members)
         ckpt = path if isinstance(path, dict) else P.read_checkpoint(path)
+        _check_default_learner(ckpt)
         if members == "population":
             norms = P.member_normalizer_states(ckpt)  # what EMOS.member_normalizer gave each member
             evals = P._np(ckpt["evaluations"])
@@ -255,6 +259,19 @@ class Population:
         return cls(ms, ckpt["init_args"]["env_id"], float(ckpt["init_args"]["gamma"]), P.reward_scale(ckpt["env_statistics"]),
                    P._np(sp["action_low"]), P._np(sp["action_high"]),
                    source=f"{'checkpoint' if isinstance(path, dict) else path}, step {ckpt['progress']['global_step']}")
+
+
+def _check_default_learner(ckpt: dict) -> None:
+    """Refuse a checkpoint whose members another ``make_learner`` than EMOS's built: only MOPPO's networks are rebuilt."""
+    from emos_plugin import persistence as P
+
+    stored = P.recorded_learner(ckpt)
+    if stored != P.DEFAULT_LEARNER:
+        name = stored.rpartition(":")[2] or stored
+        raise P.CheckpointError(
+            f"the checkpoint's members were built by {stored}.make_learner; Population.from_checkpoint rebuilds only "
+            f"MOPPO's networks ({P.DEFAULT_LEARNER}.make_learner); not loaded: load it with the class that wrote it "
+            f"and take Population.from_emos({name}.load(path))")
 
 
 def _optional_array(x) -> Optional[np.ndarray]:

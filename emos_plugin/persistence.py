@@ -1,8 +1,9 @@
 """Checkpoints of an EMOS run: the payload (what is saved and restored), save, load, resume.
 
 The payload holds the constructor arguments (PGMORL's and :class:`~emos_plugin.config.EMOSConfig`),
-every member's entry (:meth:`emos_plugin.population.Member.to_state`: network, optimizer state,
-weight, step counter, normalizer moments, lineage root, evaluation seed), the evaluations,
+the class whose ``make_learner`` built the members (:func:`learner_source`; a checkpoint is loaded only
+by a class of the same hook, :func:`check_learner`), every member's entry
+(:meth:`emos_plugin.population.Member.to_state`: network, optimizer state, weight, step counter, normalizer moments, lineage root, evaluation seed), the evaluations,
 per-episode returns and fitness, the Pareto archive (networks, observation statistics,
 evaluations), the running moments of the training env's NormalizeObservation and MONormalizeReward
 wrappers, the training progress (warm-up iterations done, generation, global step), the history,
@@ -18,6 +19,7 @@ re-saved. This module never imports EMOS: the run and its class come from the ca
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import logging
 import random
@@ -43,7 +45,47 @@ Run = Any  # an emos_plugin.emos.EMOS (or a subclass): only load_checkpoint buil
 # Constructor arguments (learner fields as learner.NAME) whose change makes a checkpoint unusable for a run.
 _STRUCTURAL = ("env_id", "pop_size", "learner.num_envs", "learner.actor_hidden", "learner.critic_hidden",
                "learner.steps_per_iteration")
+# The payload key naming the class whose make_learner built the members, and the value of EMOS's own (MOPPO members).
+LEARNER_KEY = "make_learner"
+DEFAULT_LEARNER = "emos_plugin.emos:EMOS"
 # EMOS configuration fields younger than some checkpoints, with the value a run without them had (its behaviour).
+# --------------------------------------------------------------------------- which learner built the members
+def learner_source(cls: type) -> str:
+    """``"module:qualname"`` of the class in ``cls``'s MRO that defines ``make_learner`` (the hook that built the
+    members); :data:`DEFAULT_LEARNER` for EMOS and every subclass that keeps EMOS's hook."""
+    for klass in cls.__mro__:
+        if "make_learner" in vars(klass):
+            return f"{klass.__module__}:{klass.__qualname__}"
+    raise TypeError(f"{cls.__qualname__} has no make_learner: not an EMOS class")
+
+
+def recorded_learner(ckpt: dict) -> str:
+    """The learner a checkpoint's members were built by (``ckpt["make_learner"]``, a plain string; nothing is imported).
+
+    Checkpoints written before the entry existed are read as :data:`DEFAULT_LEARNER`. The known limit: the
+    ``make_learner`` hook is as old as format 3, so a format-3 file of a subclass with its own learner written
+    before the entry is read as MOPPO's too (its networks then fail the structure check, or load as MOPPO's).
+    """
+    value = ckpt.get(LEARNER_KEY, DEFAULT_LEARNER)
+    if not isinstance(value, str):
+        raise CheckpointError(f"checkpoint key {LEARNER_KEY}: expected a string, found {_kind(value)}")
+    return value
+
+
+def check_learner(ckpt: dict, mine: str, loader: Optional[str] = None) -> None:
+    """Refuse a checkpoint whose members another ``make_learner`` built than ``mine`` (:func:`learner_source` of the
+    loading class ``loader``, default: ``mine``), before any network is built: its networks and learner state do
+    not fit the loading class's. Raises :class:`CheckpointError` naming both and the class to load it with."""
+    stored = recorded_learner(ckpt)
+    if stored == mine:
+        return
+    name = stored.rpartition(":")[2] or stored
+    raise CheckpointError(
+        f"the checkpoint's members were built by {stored}.make_learner, but {loader or mine} builds them with "
+        f"{mine}.make_learner (other networks and learner state); not loaded: load it with the class that wrote it "
+        f"({name}.load(path), or train(resume=...) on a {name})")
+
+
 # --------------------------------------------------------------------------- training env statistics
 def env_statistics(vector_env: gym.vector.VectorEnv) -> list[dict]:
     """Running moments of every sub-environment's observation and reward normalizers (plain values)."""
@@ -107,19 +149,26 @@ def comparable_args(args: dict) -> dict:
     return {**rest, **{f"learner.{k}": v for k, v in learner.to_dict().items()}}
 
 
-def _network(ckpt: dict, state: dict) -> MOPPONet:
-    sp = ckpt["spaces"]
-    net = LearnerNet(tuple(sp["obs_shape"]), tuple(sp["action_shape"]), sp["reward_dim"], checkpoint_learner(ckpt))
+def _network(ckpt: dict, state: dict, template: Optional[th.nn.Module] = None) -> th.nn.Module:
+    if template is None:
+        sp = ckpt["spaces"]
+        net = LearnerNet(tuple(sp["obs_shape"]), tuple(sp["action_shape"]), sp["reward_dim"], checkpoint_learner(ckpt))
+    else:
+        net = copy.deepcopy(template)
     net.load_state_dict(state)
     return net
 
 
-def archive_entries(ckpt: dict) -> list[dict]:
-    """The archive of a checkpoint as dicts with ``network`` (a MOPPONet), ``obs_stats``, ``evaluation`` and the rest."""
+def archive_entries(ckpt: dict, template: Optional[th.nn.Module] = None) -> list[dict]:
+    """The archive of a checkpoint as dicts with ``network``, ``obs_stats``, ``evaluation`` and the rest.
+
+    ``network`` is a MOPPONet (a :class:`~emos_plugin.learner.LearnerNet` of the checkpoint's learner), or a copy of
+    ``template`` (a member's network of the run restoring it: another learner's networks) holding the stored state.
+    """
     out = []
     for entry in ckpt["archive"]:
         e = dict(entry)
-        e["network"] = _network(ckpt, entry["network"])
+        e["network"] = _network(ckpt, entry["network"], template)
         e["obs_stats"] = ObservationStats(**{k: (_np(v) if isinstance(v, th.Tensor) else v)
                                              for k, v in entry["obs_stats"].items()})
         e["evaluation"] = _np(entry["evaluation"])
@@ -210,17 +259,20 @@ def refuse_or_log_differences(differences: list[str], allow_changes: bool) -> No
 
 
 def check_fits(reference: dict, ckpt: dict, allow_changes: bool = False) -> None:
-    """A checkpoint payload fits the run whose own payload is ``reference``: the same sizes and training env stack
+    """A checkpoint payload fits the run whose own payload is ``reference``: members built by the same ``make_learner``
+    (:func:`check_learner`), the same sizes and training env stack
     (:func:`check_env_stack`, even with ``allow_changes``), every key and shape of it (:func:`check_structure`) and
     (unless ``allow_changes``) the same settings (:func:`run_differences` finds none).
 
     Raises :class:`CheckpointError` naming the argument or key that differs.
     """
+    check_learner(ckpt, reference[LEARNER_KEY])
     for key in ("init_args", "emos_config"):
         if not isinstance(ckpt.get(key), dict):
             raise CheckpointError(f"checkpoint key {key} is missing" if key not in ckpt else
                                   f"checkpoint key {key}: expected a dict, found {_kind(ckpt[key])}")
-    ckpt = {**ckpt, "emos_config": recorded_config(ckpt["emos_config"])}  # fields it predates: what it ran
+    ckpt = {**ckpt, "emos_config": recorded_config(ckpt["emos_config"]),  # fields it predates: what it ran
+            LEARNER_KEY: recorded_learner(ckpt)}
     mine, theirs = comparable_args(reference["init_args"]), comparable_args(ckpt["init_args"])
     bad = [k for k in _STRUCTURAL if mine.get(k) != theirs.get(k)]
     if bad:
@@ -246,12 +298,15 @@ def load_checkpoint(path: PathLike, cls: type, allow_unsealed: bool = False, **o
 
     ``overrides`` replace constructor arguments (e.g. ``log=True``, ``device``; a changed setting is
     logged); by default the loaded instance does not log to wandb (``log=False``). A checkpoint
-    without a seal loads only with ``allow_unsealed``. This module never imports EMOS: the class
-    comes from the caller (``EMOS.load``).
+    without a seal loads only with ``allow_unsealed``. A checkpoint whose members another class's
+    ``make_learner`` built (:func:`recorded_learner`) is refused before ``cls`` is built
+    (:func:`check_learner`): load it with the class that wrote it. This module never imports EMOS: the
+    class comes from the caller (``EMOS.load``).
     """
     from emos_plugin.config import EMOSConfig
 
     ckpt = read_checkpoint(path, allow_unsealed)
+    check_learner(ckpt, learner_source(cls), f"{cls.__module__}:{cls.__qualname__}")
     for key in ("init_args", "emos_config"):
         if not isinstance(ckpt.get(key), dict):
             raise CheckpointError(f"checkpoint key {key} is missing or not a dict")

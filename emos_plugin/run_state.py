@@ -53,7 +53,7 @@ class RunState:
             "spaces": {"obs_shape": list(self.observation_shape), "action_shape": list(space.shape),
                        "action_low": P._plain(np.asarray(space.low)), "action_high": P._plain(np.asarray(space.high)),
                        "reward_dim": int(self.reward_dim)},
-            "preset": self.preset,
+            "preset": self.preset, P.LEARNER_KEY: P.learner_source(type(self)),
             "members": [{k: v if k in ("network", "optimizer") else P._plain(v) for k, v in m.to_state().items()}
                         for m in self.members],
             "evaluations": P._plain(np.asarray(self.evaluations, dtype=np.float64)),
@@ -74,10 +74,16 @@ class RunState:
                        "learners": [P._plain(m.learner.np_random.bit_generator.state) for m in self.members]},
         }
 
+    def _archive_template(self) -> Any:
+        """None for EMOS's own learner (archived networks are rebuilt as the checkpoint's LearnerNet); else a member's
+        network, whose copies hold the archived states of another learner's networks."""
+        return None if P.learner_source(type(self)) == P.DEFAULT_LEARNER else self.members[0].network
+
     def load_state_dict(self, ckpt: dict, allow_changes: bool = False) -> None:
         """Restore a checkpoint's payload (read by :func:`~emos_plugin.persistence.read_checkpoint`) in place.
 
-        A payload of other sizes or structure is refused, one of other settings (seed, preset, EMOS configuration,
+        A payload whose members another class's ``make_learner`` built, or of other sizes or structure, is refused,
+        one of other settings (seed, preset, EMOS configuration,
         constructor arguments) too unless ``allow_changes`` (then the differences are logged):
         :class:`~emos_plugin.persistence.CheckpointError`, before anything is restored.
         """
@@ -95,7 +101,7 @@ class RunState:
         policy_class = type(self).archived_policy_class
         names = {f.name for f in dataclasses.fields(policy_class)}
         self.archive.individuals, self.archive.evaluations = [], []
-        for e in P.archive_entries(ckpt):
+        for e in P.archive_entries(ckpt, self._archive_template()):
             kwargs = {k: (P._np(v) if isinstance(v, th.Tensor) else v) for k, v in e.items() if k in names}
             self.archive.individuals.append(policy_class(**kwargs))
             self.archive.evaluations.append(e["evaluation"])
