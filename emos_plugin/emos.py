@@ -228,7 +228,9 @@ class EMOS(Generation, MemberExecution, RunLogging, RunState, PGMORL):
     def make_learner(self, i: int, network: th.nn.Module, weight: np.ndarray, rng: np.random.Generator) -> Learner:
         """Member ``i``'s learner on the training env (the seam, :class:`emos_plugin.learner_protocol.Learner`):
         :class:`~emos_plugin.learner.ConfiguredMOPPO` on ``network``; override to train members with another
-        learner (in process: ``workers=1``). ``rng`` is the member's own numpy generator (from the seed)."""
+        learner (in process: ``workers=1``). ``rng`` is the member's own numpy generator (from the seed).
+        Checkpoints record the class that defines this hook ("module:qualname") and load only with a class of
+        the same hook (:func:`emos_plugin.persistence.check_learner`)."""
         return build_learner(i, network, weight, self.env, self.learner, self.train_gamma, self.log, self.device,
                              self.seed, rng)
 

@@ -4,8 +4,10 @@ EMOS, its member records (:mod:`emos_plugin.population`), evaluation and inferen
 learner only through :class:`Learner` and its network only through :class:`PolicyNetwork`.
 morl-baselines' MOPPO (:class:`emos_plugin.learner.ConfiguredMOPPO`) is the first implementation;
 :meth:`emos_plugin.emos.EMOS.make_learner` is the hook that builds one per member, so another learner
-is a class with these members and an override of that hook. The worker pools and checkpoints'
-archive rebuild MOPPO's networks, so another learner trains in process (``workers=1``).
+is a class with these members and an override of that hook. The worker pools rebuild MOPPO's
+networks, so another learner trains in process (``workers=1``); its checkpoints name the class of the
+hook and load only with a class of that hook (``inference.Population.from_checkpoint``, which rebuilds
+MOPPO's networks, refuses them).
 This module imports nothing of emos_plugin.
 """
 
