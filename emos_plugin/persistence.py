@@ -48,7 +48,6 @@ _STRUCTURAL = ("env_id", "pop_size", "learner.num_envs", "learner.actor_hidden",
 # The payload key naming the class whose make_learner built the members, and the value of EMOS's own (MOPPO members).
 LEARNER_KEY = "make_learner"
 DEFAULT_LEARNER = "emos_plugin.emos:EMOS"
-# EMOS configuration fields younger than some checkpoints, with the value a run without them had (its behaviour).
 # --------------------------------------------------------------------------- which learner built the members
 def learner_source(cls: type) -> str:
     """``"module:qualname"`` of the class in ``cls``'s MRO that defines ``make_learner`` (the hook that built the
