@@ -356,13 +356,20 @@ def test_a_study_resumed_with_another_reference_point_is_refused_naming_it(tmp_p
     assert (tmp_path / "s.db").read_bytes() == before
 
 
-def test_a_study_stored_without_its_protocol_resumes_and_records_it(tmp_path, caplog, fake_adapter):
-    url = f"sqlite:///{tmp_path / 's.db'}"
+def _study_without(tmp_path, url, section: str):
+    """A 2-trial study whose stored resolved configuration lacks ``section`` (as stored before it was recorded);
+    returns the removed value."""
     assert main(_resume_args(tmp_path, url, 2)) == 0
     study = optuna.load_study(study_name=_STUDY, storage=url)
     settings = study.user_attrs["tune"]
-    protocol = settings["resolved"].pop("protocol")  # as stored before the protocol was recorded
+    value = settings["resolved"].pop(section)
     study.set_user_attr("tune", settings)
+    return value
+
+
+def test_a_study_stored_without_its_protocol_resumes_and_records_it(tmp_path, caplog, fake_adapter):
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    protocol = _study_without(tmp_path, url, "protocol")
     caplog.set_level(logging.WARNING, logger="benchmarks")
     assert main(_resume_args(tmp_path, url, 3)) == 0
     assert f"study {_STUDY!r}: its settings had no evaluation protocol" in caplog.text
@@ -372,12 +379,8 @@ def test_a_study_stored_without_its_protocol_resumes_and_records_it(tmp_path, ca
 
 def test_a_study_stored_without_its_schedule_resumes_and_records_it(tmp_path, caplog, fake_adapter):
     url = f"sqlite:///{tmp_path / 's.db'}"
-    assert main(_resume_args(tmp_path, url, 2)) == 0
-    study = optuna.load_study(study_name=_STUDY, storage=url)
-    settings = study.user_attrs["tune"]
-    schedule = settings["resolved"].pop("schedule")  # as stored before the schedule was recorded
+    schedule = _study_without(tmp_path, url, "schedule")
     assert schedule == {"warmup_iterations": 1, "evolutionary_iterations": 1}  # preset tiny
-    study.set_user_attr("tune", settings)
     caplog.set_level(logging.WARNING, logger="benchmarks")
     assert main(_resume_args(tmp_path, url, 3)) == 0
     assert f"study {_STUDY!r}: its settings had no iteration schedule" in caplog.text
