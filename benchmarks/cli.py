@@ -285,7 +285,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     """Validate everything, then run (or only report) the study; print the best trial."""
     import optuna
 
-    from benchmarks import tune
+    from benchmarks import tune, tune_report
     from benchmarks.provenance import code_version
     from benchmarks.space import LEARNER_SPACE, grid_space, load_space, load_start_points
 
@@ -322,7 +322,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
                                    {**resolved_config(base, args.env), tune.PROTOCOL: tune.protocol_settings(env)})
     tune.check_storage(args.storage)
     if args.report:
-        study = tune.load_study_for_report(args.storage, name)
+        study = tune_report.load_study_for_report(args.storage, name)
     else:
         every_steps = max(1, args.steps // args.eval_points) if args.steps else None
         every_s = args.minutes * 60 / args.eval_points if args.minutes else None
@@ -331,21 +331,22 @@ def cmd_tune(args: argparse.Namespace) -> int:
                                    command=args.command_line, code=code_version())
         study = tune.run_study(args.storage, name, objective, settings, args.trials, args.workers, args.startup_trials,
                                start_points=tuple(start_points))
-    print(tune.best_text(study))
+    print(tune_report.best_text(study))
     if any(t.state.name == "COMPLETE" for t in study.trials):
         # the control's tuned learner is a variant of EMOS too (tuning the control favours no operator)
         learner = args.algo == "moppo-indep"
         variant = args.variant or (f"learner-{args.env}" if learner else f"tuned-{args.env}")
         bases = ["moppo-indep", "emos"] if learner else args.algo
-        path = tune.write_variant(study, variant, args.storage, args.command_line,
-                                  Path(args.variant_file) if args.variant_file else tune.TUNED_FILE, bases)
+        path = tune_report.write_variant(study, variant, args.storage, args.command_line,
+                                         Path(args.variant_file) if args.variant_file else tune_report.TUNED_FILE,
+                                         bases)
         names = " ".join(f"{b}@{variant}" for b in ([bases] if isinstance(bases, str) else bases))
         print(f"\nbest parameters written as --algos {names} to {path}")
     if top is not None:
-        numbers = tune.write_start_points(study, top[0], top[1], args.storage)
+        numbers = tune_report.write_start_points(study, top[0], top[1], args.storage)
         print(f"trials {numbers} written as start points to {top[1]}")
     if args.report_dir:
-        print(f"report: {tune.write_report(study, Path(args.report_dir))}")
+        print(f"report: {tune_report.write_report(study, Path(args.report_dir))}")
     return 0
 
 

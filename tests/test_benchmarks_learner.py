@@ -8,7 +8,7 @@ import shutil
 import optuna
 import pytest
 
-from benchmarks import tune
+from benchmarks import tune, tune_report
 from benchmarks.cli import main
 from benchmarks.config import CONFIG_DIR, parse_overrides, parse_protocol, resolve_algo, resolve_env, validate_spec
 from benchmarks.runner import run_one
@@ -81,7 +81,7 @@ def test_tuned_learner_variant_serves_emos_and_the_control(tmp_path, fake_adapte
     settings = tune.study_settings("moppo-indep", ENV, "steps1000", "tiny", 100, space, "tpe")
     study = tune.run_study(url, "s", objective, settings, trials=3)
     shutil.copy(CONFIG_DIR / "algorithms.toml", tmp_path / "algorithms.toml")
-    tune.write_variant(study, "learner-x", url, "cmd", tmp_path / "tuned.toml", ["moppo-indep", "emos"])
+    tune_report.write_variant(study, "learner-x", url, "cmd", tmp_path / "tuned.toml", ["moppo-indep", "emos"])
     best = nest_params(study.best_params)["learner"]
     for algo in ("moppo-indep", "emos"):
         spec = resolve_algo(f"{algo}@learner-x", "tiny", config_dir=tmp_path)
@@ -95,9 +95,11 @@ def test_a_written_variant_is_a_learner_on_the_trials_schedule_in_env_steps(tmp_
     control warms up 4 x 10 = 40 iterations and trains 4 x 1 per generation, as its trial did."""
     params = {"steps_per_iteration": 512, "update_epochs": 11, "learner.actor_hidden": "64,64",
               "learner.scalarization": "raw"}
-    assert tune.learner_table(nest_params(params)) == {"learner": {"steps_per_iteration": 512, "update_epochs": 11,
-                                                                   "actor_hidden": [64, 64], "scalarization": "raw"}}
-    assert tune.learner_table({"pop_size": 2}) == {"pop_size": 2}
+    assert tune_report.learner_table(nest_params(params)) == {"learner": {"steps_per_iteration": 512,
+                                                                          "update_epochs": 11,
+                                                                          "actor_hidden": [64, 64],
+                                                                          "scalarization": "raw"}}
+    assert tune_report.learner_table({"pop_size": 2}) == {"pop_size": 2}
     study = optuna.create_study(direction="maximize")
     study.add_trial(optuna.trial.create_trial(params=params, value=1.0, distributions={
         "steps_per_iteration": optuna.distributions.CategoricalDistribution([512, 2048]),
@@ -106,7 +108,8 @@ def test_a_written_variant_is_a_learner_on_the_trials_schedule_in_env_steps(tmp_
         "learner.scalarization": optuna.distributions.CategoricalDistribution(["normalized", "raw"])}))
     study.set_user_attr("tune", {"preset": "m1", "budget": "steps1000000", "seed": 100, "env": ENV})
     shutil.copy(CONFIG_DIR / "algorithms.toml", tmp_path / "algorithms.toml")
-    tune.write_variant(study, "learner-y", "sqlite:///x.db", "cmd", tmp_path / "tuned.toml", ["moppo-indep", "emos"])
+    tune_report.write_variant(study, "learner-y", "sqlite:///x.db", "cmd", tmp_path / "tuned.toml",
+                              ["moppo-indep", "emos"])
     from benchmarks.config import resolved_config
 
     control = resolved_config(resolve_algo("moppo-indep@learner-y", "m1", config_dir=tmp_path), ENV)

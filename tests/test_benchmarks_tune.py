@@ -14,7 +14,7 @@ import numpy as np
 import optuna
 import pytest
 
-from benchmarks import tune
+from benchmarks import tune, tune_report
 from benchmarks.cli import main
 from benchmarks.config import CONFIG_DIR, resolve_algo
 from benchmarks.runner import run_one
@@ -198,15 +198,15 @@ def test_variant_of_the_best_trial_resolves_as_a_runner_variant(tmp_path, fake_a
     url = f"sqlite:///{tmp_path / 's.db'}"
     study = tune.run_study(url, "s", _objective(tmp_path), _settings(tmp_path), trials=3)
     shutil.copy(CONFIG_DIR / "algorithms.toml", tmp_path / "algorithms.toml")
-    tune.write_variant(study, "tuned-x", url, "python -m benchmarks tune ...", tmp_path / "tuned.toml")
-    tune.write_variant(study, f"tuned-{ENV}", url, "cmd", tmp_path / "tuned.toml")  # a second block, first kept
+    tune_report.write_variant(study, "tuned-x", url, "python -m benchmarks tune ...", tmp_path / "tuned.toml")
+    tune_report.write_variant(study, f"tuned-{ENV}", url, "cmd", tmp_path / "tuned.toml")  # a second block, first kept
     for name in ("tuned-x", f"tuned-{ENV}"):
         spec = resolve_algo(f"emos@{name}", "tiny", config_dir=tmp_path)
         assert spec.variant == name
         assert spec.params["recombination_rate"] == pytest.approx(study.best_params["recombination_rate"], abs=1e-6)
     text = (tmp_path / "tuned.toml").read_text()
     assert f"trial {study.best_trial.number}" in text and url in text
-    out = tune.write_report(study, tmp_path / "report")
+    out = tune_report.write_report(study, tmp_path / "report")
     assert f"| {study.best_trial.number} | COMPLETE |" in out.read_text()
     assert (tmp_path / "report" / "optimization_history.png").stat().st_size > 0
 
@@ -539,8 +539,9 @@ def test_the_control_may_have_one_member_and_emos_needs_its_parents():
 
 
 def test_small_floats_keep_their_significant_digits_in_written_variants():
-    assert tune._toml_value(2.0633e-5) == "2.0633e-05" and tune._toml_value(4.0176e-7) == "4.0176e-07"
-    assert tune._toml_value(0.123456789) == "0.123457" and tune._toml_value(0.123456789, exact=True) == "0.123456789"
+    assert tune_report._toml_value(2.0633e-5) == "2.0633e-05" and tune_report._toml_value(4.0176e-7) == "4.0176e-07"
+    assert tune_report._toml_value(0.123456789) == "0.123457" and \
+        tune_report._toml_value(0.123456789, exact=True) == "0.123456789"
 
 
 def test_the_best_trials_export_as_start_points_of_another_study(tmp_path, fake_adapter):
@@ -548,7 +549,7 @@ def test_the_best_trials_export_as_start_points_of_another_study(tmp_path, fake_
 
     url = f"sqlite:///{tmp_path / 's.db'}"
     study = tune.run_study(url, "cheap", _objective(tmp_path), _settings(tmp_path), trials=4)
-    numbers = tune.write_start_points(study, 2, tmp_path / "top.toml", url)
+    numbers = tune_report.write_start_points(study, 2, tmp_path / "top.toml", url)
     complete = sorted((t for t in study.trials if t.state.name == "COMPLETE"), key=lambda t: -t.value)
     assert numbers == [t.number for t in complete[:2]]
     points = load_start_points(tmp_path / "top.toml", _space(tmp_path))
