@@ -6,6 +6,7 @@
   unknown option (argparse takes a token starting with '-' for an option unless it is one plain number).
 - :func:`check_resume`: ``--resume`` into a checkpoint of another run is refused, naming what differs.
 - :func:`train_config`: the EMOS configuration of ``emos train``'s options, an error blamed on the option.
+- :func:`resolve_learner_sizes`: ``--num-envs`` / ``--steps-per-iteration`` left out take the env's learner's.
 """
 
 from __future__ import annotations
@@ -96,3 +97,18 @@ def train_config(preset: str, pop_size: int, overrides: dict):
         if str(err).startswith("pop_size"):
             raise ValueError(f"--pop-size {pop_size}: {err}") from None
         raise ValueError(f"--preset {preset} with --pop-size {pop_size}: {err}") from None
+
+
+def resolve_learner_sizes(args: argparse.Namespace) -> None:
+    """Set ``args.num_envs`` / ``args.steps_per_iteration`` left out (None) to the env's learner's, in place:
+    :func:`emos_plugin.learner.learner_for` of ``args.env`` (its ``LEARNER_PRESETS`` entry, else
+    morl-baselines' 4 x 2048), as ``EMOS(env_id)`` resolves them; a given value is kept. ``ValueError``
+    naming the option on a bad value (an integer >= 1)."""
+    from emos_plugin.learner import learner_for
+
+    for option, name in (("--num-envs", "num_envs"), ("--steps-per-iteration", "steps_per_iteration")):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            raise ValueError(f"{option} must be an integer >= 1; got {value}")
+    learner = learner_for(args.env, None, num_envs=args.num_envs, steps_per_iteration=args.steps_per_iteration)
+    args.num_envs, args.steps_per_iteration = learner.num_envs, learner.steps_per_iteration

@@ -152,3 +152,52 @@ def test_negative_torch_threads_are_refused_before_any_folder(tmp_path, capsys):
               "--wandb-mode", "disabled", "--torch-threads", "-1"])
     assert exc.value.code == 2 and "--torch-threads must be an integer >= 0" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("flags, expected", [([], (2, 64)), (["--steps-per-iteration", "128"], (2, 128)),
+                                             (["--num-envs", "3", "--steps-per-iteration", "32"], (3, 32))])
+def test_train_sizes_left_out_are_the_env_learners(tmp_path, monkeypatch, flags, expected):
+    """Without --num-envs / --steps-per-iteration `emos train` builds EMOS with the env's learner's rollout (its
+    LEARNER_PRESETS entry), as EMOS(env_id) does, not morl-baselines' 4 x 2048 over the entry; a given value wins."""
+    import emos_plugin
+    from emos_plugin import learner as L
+
+    monkeypatch.setitem(L.LEARNER_PRESETS, "mo-hopper-2d-v4", {"num_envs": 2, "steps_per_iteration": 64,
+                                                               "num_minibatches": 4})
+    seen = {}
+
+    class Built(Exception):
+        pass
+
+    def fake_emos(*args, **kwargs):
+        seen.update(kwargs)
+        raise Built
+
+    monkeypatch.setattr(emos_plugin, "EMOS", fake_emos)
+    with pytest.raises(Built):
+        main(["train", "--env", "mo-hopper-2d-v4", "--steps", "100000", "--out", str(tmp_path / "r"),
+              "--wandb-mode", "disabled", "--no-progress", *flags])
+    assert (seen["num_envs"], seen["steps_per_iteration"]) == expected
+
+
+def test_train_budget_check_uses_the_env_learners_rollout(tmp_path, monkeypatch, capsys):
+    # pop 4 x warm-up 1 x the entry's 2 x 64 steps = 512 (morl-baselines' 4 x 2048 would ask for 32,768)
+    from emos_plugin import learner as L
+
+    monkeypatch.setitem(L.LEARNER_PRESETS, "mo-hopper-2d-v4", {"num_envs": 2, "steps_per_iteration": 64,
+                                                               "num_minibatches": 4})
+    with pytest.raises(SystemExit) as err:
+        main(["train", "--env", "mo-hopper-2d-v4", "--steps", "100", "--out", str(tmp_path / "r"),
+              "--wandb-mode", "disabled", "--no-progress", "--warmup-iterations", "1"])
+    assert err.value.code == 2
+    assert "total_timesteps must be >= 512 for the warm-up" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("option", ["--num-envs", "--steps-per-iteration"])
+def test_train_refuses_a_size_below_one_naming_the_option(tmp_path, capsys, option):
+    with pytest.raises(SystemExit) as err:
+        main(["train", "--env", "mo-hopper-2d-v4", "--steps", "100000", "--out", str(tmp_path / "r"),
+              "--wandb-mode", "disabled", option, "0"])
+    assert err.value.code == 2 and f"{option} must be an integer >= 1; got 0" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
