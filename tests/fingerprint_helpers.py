@@ -7,10 +7,12 @@ import torch
 
 from emos_plugin import EMOS
 
-# The fixed run: 2 warm-up iterations and 2 generations of 3 members on 2 x 64-step iterations (mo-hopper-2d-v4).
+# The fixed run: 2 warm-up iterations and 2 generations of 3 members on 2 x 64-step iterations (mo-hopper-2d-v4),
+# morl-baselines' MOPPO values otherwise (learner="morl-baselines"): the env's LEARNER_PRESETS entry does not apply,
+# so the hashes pin the training code, not the env's tuned values.
 RUN = dict(pop_size=3, num_envs=2, steps_per_iteration=64, num_minibatches=4, update_epochs=2,
            warmup_iterations=2, evolutionary_iterations=1, num_eval_episodes=2, seed=3, log=False,
-           progress_bar=False)
+           progress_bar=False, learner="morl-baselines")
 ENV = "mo-hopper-2d-v4"
 
 

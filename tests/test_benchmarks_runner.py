@@ -102,8 +102,10 @@ def test_emos_variant_and_failure_is_recorded():
     from benchmarks.config import resolved_config, resolve_algo
 
     spec = resolve_algo("emos@intermediate", "tiny")
-    assert schedule == resolved_config(spec, rec["task"]["env"]["env_id"])["schedule"]  # what it trained on
-    assert learner["scalarization"] == "normalized" and learner["num_envs"] == rec["task"]["algo"]["params"]["num_envs"]
+    resolved = resolved_config(spec, rec["task"]["env"]["env_id"])
+    assert schedule == resolved["schedule"]  # what it trained on
+    assert learner == resolved["learner"]  # the env's learner (its LEARNER_PRESETS entry) with the preset's sizes
+    assert learner["num_envs"] == rec["task"]["algo"]["params"]["num_envs"]
     bad = run_one(task("emos", overrides={"emos": {"num_parents": 1}}))
     assert bad["status"] == "failed" and "num_parents" in bad["error"] and "Traceback" in bad["traceback"]
     small = run_one(task("emos", steps=100))

@@ -308,6 +308,10 @@ def _change_learner_preset(monkeypatch):
 ])
 def test_a_study_resumed_after_a_code_default_changed_is_refused_unchanged(tmp_path, capsys, monkeypatch,
                                                                            fake_adapter, change, needle):
+    from emos_plugin import learner
+
+    # the study starts on morl-baselines' values (the needle's ent_coef 0.0), whatever the env's entry holds
+    monkeypatch.setitem(learner.LEARNER_PRESETS, ENV, {})
     url = f"sqlite:///{tmp_path / 's.db'}"
     assert main(_resume_args(tmp_path, url, 2)) == 0
     before = (tmp_path / "s.db").read_bytes()
@@ -395,7 +399,9 @@ def test_a_study_resumed_with_unchanged_code_keeps_its_resolved_configuration(tm
     stored = optuna.load_study(study_name=_STUDY, storage=url).user_attrs["tune"]["resolved"]
     assert stored["emos"]["env_stack"] == "vector" and stored["emos"]["eval_horizon"] is None
     assert (stored["learner"]["num_envs"], stored["learner"]["steps_per_iteration"]) == (2, 64)  # preset tiny
-    assert stored["learner"]["actor_hidden"] == [64, 64]  # JSON values
+    from emos_plugin.learner import learner_for
+
+    assert stored["learner"]["actor_hidden"] == list(learner_for(ENV).actor_hidden)  # JSON values: the env's widths
     caplog.set_level(logging.WARNING, logger="benchmarks")
     assert main(_resume_args(tmp_path, url, 3)) == 0
     assert "resolved base configuration" not in caplog.text

@@ -2,6 +2,7 @@
 another run, an unsealed checkpoint, one default gamma; each refused before any folder or wandb run is made."""
 
 import inspect
+import re
 
 import pytest
 import torch
@@ -134,18 +135,20 @@ def test_resume_precheck_refuses_a_checkpoint_with_another_learner():
 
     from emos_plugin.cliargs import check_resume
     from emos_plugin.config import EMOSConfig
-    from emos_plugin.learner import LearnerConfig
+    from emos_plugin.learner import learner_for
 
     args = argparse.Namespace(env="mo-hopper-2d-v4", pop_size=4, num_envs=2, steps_per_iteration=64, seed=0,
                               gamma=0.99, warmup_iterations=1, evolutionary_iterations=1, preset="default")
     config = EMOSConfig().to_dict()
     init = {"pop_size": 4, "seed": 0, "gamma": 0.99, "warmup_iterations": 1, "evolutionary_iterations": 1}
-    same = {"init_args": {**init, "learner": LearnerConfig(num_envs=2, steps_per_iteration=64).to_dict()},
-            "emos_config": config, "preset": "default"}
+    # the learner the command line builds: the env's (its LEARNER_PRESETS entry) with these sizes
+    cli_learner = learner_for(args.env, None, num_envs=2, steps_per_iteration=64)
+    same = {"init_args": {**init, "learner": cli_learner.to_dict()}, "emos_config": config, "preset": "default"}
     check_resume(same, args, config, allow_changes=False)  # the same run passes
-    other = {**same, "init_args": {**init, "learner": LearnerConfig(num_envs=2, steps_per_iteration=64,
-                                                                      log_std_init=-0.5).to_dict()}}
-    with pytest.raises(ValueError, match=r"--resume: the checkpoint is of a different run .*learner.log_std_init -0.5 -> 0.0"):
+    other_std = 1.5 if cli_learner.log_std_init != 1.5 else 1.0  # a log-std the command line does not build
+    other = {**same, "init_args": {**init, "learner": cli_learner.replace(log_std_init=other_std).to_dict()}}
+    with pytest.raises(ValueError, match=r"--resume: the checkpoint is of a different run .*learner.log_std_init "
+                                         + re.escape(f"{other_std!r} -> {cli_learner.log_std_init!r}")):
         check_resume(other, args, config, allow_changes=False)
     check_resume(other, args, config, allow_changes=True)  # allowed explicitly
 
@@ -157,12 +160,12 @@ def test_resume_precheck_keeps_the_checkpoints_stack():
 
     from emos_plugin.cliargs import check_resume
     from emos_plugin.config import EMOSConfig
-    from emos_plugin.learner import LearnerConfig
+    from emos_plugin.learner import learner_for
 
     args = argparse.Namespace(env="mo-hopper-2d-v4", pop_size=4, num_envs=2, steps_per_iteration=64, seed=0,
                               gamma=0.99, warmup_iterations=1, evolutionary_iterations=1, preset="default")
     init = {"pop_size": 4, "seed": 0, "gamma": 0.99, "warmup_iterations": 1, "evolutionary_iterations": 1,
-            "learner": LearnerConfig(num_envs=2, steps_per_iteration=64).to_dict()}
+            "learner": learner_for(args.env, None, num_envs=2, steps_per_iteration=64).to_dict()}
     old_config = {k: v for k, v in EMOSConfig().to_dict().items() if k != "env_stack"}
     old = {"init_args": init, "emos_config": old_config, "preset": "default"}
     for allowed in (False, True):

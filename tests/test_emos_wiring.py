@@ -124,6 +124,7 @@ def test_weight_strategies():
     assert np.array_equal(keep.agents[info["selected"]].np_weights, before[info["selected"]])
 
     gap = _warmed(seed=2, weight_strategy="gap", evolution=False)
+    _hand_front(gap)  # a front with a gap, whatever the learner's warm-up reached
     target = gap.gap_target()
     info = gap.run_generation(REF)
     assert target is not None and np.allclose(gap.agents[info["selected"]].np_weights, target[0])

@@ -1,6 +1,7 @@
 """The default run is pinned: a short fixed-seed run's final networks and evaluations against committed hashes.
 
-tests/fingerprints.json holds the sha256 of the run of tests/fingerprint_helpers.py (default preset, the
+tests/fingerprints.json holds the sha256 of the run of tests/fingerprint_helpers.py (morl-baselines' learner,
+whatever the env's LEARNER_PRESETS entry holds; default preset, the
 independent control, the default with member normalizers on two worker processes, and the default on the per-env
 stack, the default before the vector stack); a change of the training path that alters either must update it and say why.
 """
@@ -38,6 +39,8 @@ def test_the_former_default_stack_matches_its_fingerprint():
 @pytest.mark.slow
 def test_fingerprint_sees_a_learner_change():
     # the fingerprint can fail: another learner setting gives other networks and evaluations
-    changed = run_fingerprint("default", learner={"log_std_init": -0.5})
+    from emos_plugin.learner import LearnerConfig
+
+    changed = run_fingerprint("default", learner=LearnerConfig(log_std_init=-0.5))  # morl-baselines' but the log-std
     assert changed["parameters"] != EXPECTED["default"]["parameters"]
     assert changed["evaluations"] != EXPECTED["default"]["evaluations"]

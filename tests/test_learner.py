@@ -274,8 +274,11 @@ def test_schedule_is_derived_from_the_budget_unless_given():
     assert agent.warmup_steps_needed() == 4 * 8192  # before train: the smallest budget that runs
     given = EMOS(ENV, seed=0, warmup_iterations=80, evolutionary_iterations=5, log=False, progress_bar=False)
     assert given.schedule(1_000_000) == (80, 5)
-    with pytest.raises(ValueError, match=r"total_timesteps must be >= 2621440 for the warm-up \(warmup_iterations=80"):
-        given.train(1_000_000, ref_point=np.array([-100.0, -100.0]))
+    # the env's learner's iteration (its LEARNER_PRESETS entry, else morl-baselines' 4 x 2048): 80 x 4 members x batch
+    need = 80 * 4 * L.learner_for(ENV).batch_size
+    assert given.warmup_steps_needed() == need
+    with pytest.raises(ValueError, match=rf"total_timesteps must be >= {need} for the warm-up \(warmup_iterations=80"):
+        given.train(need - 1, ref_point=np.array([-100.0, -100.0]))
     with pytest.raises(ValueError, match=r"total_timesteps must be >= 32768 for the warm-up \(warmup_iterations=1"):
         agent.train(30_000, ref_point=np.array([-100.0, -100.0]))
 
@@ -304,7 +307,7 @@ def test_checkpoint_stores_the_learner_and_old_checkpoints_load_with_todays_valu
         for x, y in zip(a.networks.parameters(), b.networks.parameters()):
             assert torch.equal(x, y)
 
-    plain = EMOS(ENV, seed=1, **SMALL)
+    plain = EMOS(ENV, seed=1, learner="morl-baselines", **SMALL)  # the values checkpoints before LearnerConfig ran
     old = tmp_path / "old.pt"
     plain.save(old)
 
