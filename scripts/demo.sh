@@ -1,5 +1,7 @@
 #!/usr/bin/env bash
-# The main job: a short EMOS training on mo-hopper-2d-v4 (400k environment steps).
+# The main job: a short EMOS training on mo-hopper-2d-v4 (400k environment steps) with the learner `emos train`
+# and EMOS(env) train by default: the env's learner (its emos_plugin.learner.LEARNER_PRESETS entry over
+# morl-baselines' MOPPO values), rollout size included; warm-up and generations are counted in its iterations.
 # Writes runs/demo/front.png, runs/demo/front.csv, runs/demo/summary.json (with the run's wall time,
 # training steps per second and the machine) and an offline wandb run.
 # To update the README's quoted figures: cp runs/demo/summary.json docs/demo-summary.json and
@@ -14,8 +16,7 @@ export WANDB_MODE="${WANDB_MODE:-offline}"
 # thread at about 1,500.
 export OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
 start=$(date +%s)
-emos train --env mo-hopper-2d-v4 --steps 400000 --seed 0 \
-  --num-envs 4 --steps-per-iteration 2048 --warmup-iterations 5 --evolutionary-iterations 4 \
+emos train --env mo-hopper-2d-v4 --steps 400000 --seed 0 --warmup-iterations 5 --evolutionary-iterations 4 \
   --out runs/demo "$@"
 DEMO_SECONDS=$(( $(date +%s) - start )) python - <<'PY'
 import json, os, platform, subprocess
