@@ -9,6 +9,12 @@ Prints one row per (num_updates, workers): warm-up steps/s, whole-run steps/s, t
 workers = 1, then the speed-up a machine with more cores would get, estimated from the measured phases
 (see ``estimate``). The workers = 1 baseline trains in this process with ``--torch-threads`` threads (default
 1, as each worker). Keep the machine otherwise idle while it runs: the ratios are only as good as that.
+
+The learner measured is named, never the env's default: ``--learner morl-baselines`` (the default; morl-baselines'
+MOPPO values, LearnerConfig's defaults, the learner of docs/parallel.md) or ``--learner ENV_ID`` (that env's
+emos_plugin.learner.LEARNER_PRESETS entry over them). Its iteration is ``--num-envs`` x ``--steps-per-iteration``
+when given, else 4 x 1024 for morl-baselines (docs/parallel.md's) and the preset's own for an env's learner;
+minibatches, networks and every other field are the learner's.
 """
 
 from __future__ import annotations
@@ -29,11 +35,24 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from emos_plugin import EMOS  # noqa: E402
 
 REF = np.array([-100.0, -100.0])
+MORL_SIZES = (4, 1024)  # sub-envs x steps of the morl-baselines learner's iterations in docs/parallel.md
+
+
+def learner_of(args: argparse.Namespace):
+    """The learner measured: the named ``args.learner`` (not the env's own) with ``--num-envs`` /
+    ``--steps-per-iteration`` where given (else 4 x 1024 for morl-baselines, the preset's own for an env's learner)."""
+    from emos_plugin.learner import MORL_BASELINES, learner_for
+
+    learner = learner_for(args.env, args.learner)
+    own = MORL_SIZES if args.learner == MORL_BASELINES else (learner.num_envs, learner.steps_per_iteration)
+    num_envs = own[0] if args.num_envs is None else args.num_envs
+    steps = own[1] if args.steps_per_iteration is None else args.steps_per_iteration
+    return learner.replace(num_envs=num_envs, steps_per_iteration=steps)
 
 
 def measure(args: argparse.Namespace, workers: int, num_updates: int) -> dict:
     """One EMOS run; wall-clock of the warm-up (until its last iteration) and of the whole ``train`` call."""
-    kw = dict(seed=args.seed, pop_size=args.pop_size, num_envs=args.num_envs, steps_per_iteration=args.steps_per_iteration,
+    kw = dict(seed=args.seed, pop_size=args.pop_size, learner=learner_of(args),
               warmup_iterations=args.warmup_iterations, evolutionary_iterations=args.evolutionary_iterations,
               num_updates=num_updates, gamma=0.99, log=False, progress_bar=False, workers=workers,
               member_normalizers=True)  # parallel members need their own statistics; 1 worker trains the same way
@@ -102,8 +121,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--num-updates", nargs="+", type=int, default=[1, 2])
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--pop-size", type=int, default=4)
-    p.add_argument("--num-envs", type=int, default=4)
-    p.add_argument("--steps-per-iteration", type=int, default=1024)
+    p.add_argument("--learner", default="morl-baselines",
+                   help="the learner measured: morl-baselines (default; morl-baselines' MOPPO values, the learner of "
+                        "docs/parallel.md) or an env id of emos_plugin.learner.LEARNER_PRESETS (that env's preset)")
+    p.add_argument("--num-envs", type=int, default=None,
+                   help="sub-envs per member, >= 1 (default: 4 for morl-baselines, the preset's own for an env's learner)")
+    p.add_argument("--steps-per-iteration", type=int, default=None,
+                   help="rollout steps per sub-env, >= 1 (default: 1024 for morl-baselines, as docs/parallel.md; the "
+                        "preset's own for an env's learner)")
     p.add_argument("--warmup-iterations", type=int, default=4)
     p.add_argument("--evolutionary-iterations", type=int, default=2)
     p.add_argument("--generations", type=int, default=4)
@@ -114,6 +139,15 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if any(w < 1 for w in args.workers) or 1 not in args.workers:
         p.error("--workers: integers >= 1, including 1 (the baseline)")
+    from emos_plugin.learner import LEARNER_PRESETS, MORL_BASELINES
+
+    if args.learner != MORL_BASELINES and args.learner not in LEARNER_PRESETS:
+        p.error(f"--learner must be {MORL_BASELINES!r} or an env of LEARNER_PRESETS ({sorted(LEARNER_PRESETS)}); "
+                f"got {args.learner!r}")
+    try:
+        learner_of(args)
+    except ValueError as err:
+        p.error(f"--num-envs / --steps-per-iteration: {err}")
     logging.basicConfig(level=logging.WARNING)
     import torch
 

@@ -1,12 +1,20 @@
 """Env steps per second of EMOS, the independent-MOPPO control and PGMORL-frozen: per-env stack against the vector stack.
 
-Usage: nice python scripts/bench_throughput.py [--envs mo-hopper-2d-v4 mo-halfcheetah-v4] [--steps-per-iteration 512]
-       [--seed 0] [--eval-horizon 530] [--json out.json]
+Usage: nice python scripts/bench_throughput.py [--envs mo-hopper-2d-v4 mo-halfcheetah-v4] [--learner morl-baselines]
+       [--steps-per-iteration 512] [--seed 0] [--eval-horizon 530] [--json out.json]
+
+The learner measured is named, never the env's default: ``--learner morl-baselines`` (the default; morl-baselines'
+MOPPO values, LearnerConfig's defaults, the learner of docs/throughput.md's figures) or ``--learner ENV_ID`` (that
+env's emos_plugin.learner.LEARNER_PRESETS entry over them, for every env measured). Its rollout is
+``--steps-per-iteration`` steps per sub-env when given, else 512 for morl-baselines (docs/throughput.md's) and the
+preset's own for an env's learner; sub-envs, minibatches, networks and every other field are the learner's.
+PGMORL-frozen's members are morl-baselines' MOPPO built from PGMORL's own arguments under morl-baselines, and
+ConfiguredMOPPO of the named learner under an env's preset.
 
 Every (algorithm, env) pair runs twice at the same time, one process pinned to each of the first two
 cores (torch on one thread): the per-env stack (``env_stack="per-env"``, full-length own evaluations) and
 the vector one (``env_stack="vector"``, the default; EMOS and the control also with ``eval_horizon``), the cores
-swapped from one pair to the next. Same seed and settings otherwise: pop 4, 4 sub-envs, one warm-up
+swapped from one pair to the next. Same seed and settings otherwise: pop 4, the learner's sub-envs, one warm-up
 iteration, one evolutionary iteration, 5 evaluation episodes, gamma 0.99 (the benchmark protocol's).
 
 Printed (markdown): training env steps/s (real steps over MOPPO's training time), evaluation env
@@ -37,6 +45,19 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 REF = [-100.0, -100.0]
 ALGOS = ("emos", "control", "pgmorl-frozen")
+MORL_ROLLOUT = 512  # steps per sub-env of the morl-baselines learner's iterations in docs/throughput.md's figures
+
+
+def _learner(args, env_id: str):
+    """The learner a job measures: the named ``args.learner`` (not the env's own), with the rollout of
+    ``--steps-per-iteration`` (else 512 for morl-baselines, the preset's own for an env's learner)."""
+    from emos_plugin.learner import MORL_BASELINES, learner_for
+
+    learner = learner_for(env_id, args.learner)
+    steps = args.steps_per_iteration
+    if steps is None:
+        steps = MORL_ROLLOUT if args.learner == MORL_BASELINES else learner.steps_per_iteration
+    return learner.replace(steps_per_iteration=steps)
 
 
 def _instrument(times: dict) -> None:
@@ -107,24 +128,31 @@ def _time_env(env, times: dict) -> None:
 def _build(algo: str, env_id: str, stack: str, args) -> tuple:
     """(agent, total training steps, real-step counter) of one job."""
     from emos_plugin import EMOS
+    from emos_plugin.learner import MORL_BASELINES, check_stack_learner
     from emos_plugin.vecenv import EnvStepCounter, counted_steps, make_vector_env
 
-    common = dict(num_envs=4, pop_size=4, steps_per_iteration=args.steps_per_iteration, warmup_iterations=1,
-                  evolutionary_iterations=1, gamma=0.99, seed=args.seed, log=False)
-    batch = 4 * args.steps_per_iteration
+    learner = _learner(args, env_id)
+    common = dict(pop_size=4, warmup_iterations=1, evolutionary_iterations=1, gamma=0.99, seed=args.seed, log=False)
+    batch = learner.batch_size
     if algo in ("emos", "control"):
         horizon = args.eval_horizon if stack == "vector" else None
         agent = EMOS(env_id, preset="default" if algo == "emos" else "independent", progress_bar=False,
-                     env_stack=stack, eval_horizon=horizon, **common)
+                     env_stack=stack, eval_horizon=horizon, learner=learner, **common)
         total = agent.warmup_steps_needed() + (2 if algo == "emos" else 4) * batch
         return agent, total, lambda: int(agent.global_step)
-    from benchmarks.adapters.pgmorl import _frozen_class
+    from benchmarks.adapters.pgmorl import _frozen_class, _learner_class
 
+    if stack == "vector":
+        check_stack_learner(stack, learner)
     with contextlib.redirect_stdout(io.StringIO()):
-        agent = _frozen_class()(env_id, np.array(REF), **common)
+        if args.learner == MORL_BASELINES:  # PGMORL's own members: morl-baselines' MOPPO of these arguments
+            agent = _frozen_class()(env_id, np.array(REF), num_envs=learner.num_envs,
+                                    steps_per_iteration=learner.steps_per_iteration, **common)
+        else:
+            agent = _learner_class()(env_id, np.array(REF), learner=learner, **common)
     if stack == "vector":
         agent.env.close()
-        agent.env = make_vector_env(env_id, 4, args.seed, 0.99)
+        agent.env = make_vector_env(env_id, learner.num_envs, args.seed, 0.99)
         for a in agent.agents:
             a.envs = agent.env
     else:
@@ -192,7 +220,8 @@ def _report(rows: list[dict], args, load_start, load_end, seconds: float) -> str
     out = ["# Throughput: per-env stack against the vector stack", "",
            f"Machine: {_machine()}. Load average (1, 5, 15 min) at start {tuple(round(x, 2) for x in load_start)}, "
            f"at end {tuple(round(x, 2) for x in load_end)}; whole run {seconds:.0f} s, "
-           f"`scripts/bench_throughput.py --steps-per-iteration {args.steps_per_iteration} --seed {args.seed} "
+           f"`scripts/bench_throughput.py --learner {args.learner} --steps-per-iteration "
+           f"{args.steps_per_iteration if args.steps_per_iteration is not None else 'default'} --seed {args.seed} "
            f"--eval-horizon {args.eval_horizon}`.",
            "", "Steps per second are real env steps; one process per core, the two stacks of a row pair side by side.", "",
            "| algorithm | env | stack | train steps | train steps/s | eval steps/s | end-to-end steps/s | eval/train steps "
@@ -237,12 +266,27 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--envs", nargs="+", default=["mo-hopper-2d-v4", "mo-halfcheetah-v4"])
     p.add_argument("--algos", nargs="+", default=list(ALGOS), choices=ALGOS)
-    p.add_argument("--steps-per-iteration", type=int, default=512)
+    p.add_argument("--learner", default="morl-baselines",
+                   help="the learner measured: morl-baselines (default; morl-baselines' MOPPO values, the learner of "
+                        "docs/throughput.md) or an env id of emos_plugin.learner.LEARNER_PRESETS (that env's preset)")
+    p.add_argument("--steps-per-iteration", type=int, default=None,
+                   help="rollout steps per sub-env, >= 1 (default: 512 for morl-baselines, as docs/throughput.md; "
+                        "the preset's own for an env's learner); every other learner field is the named learner's")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--eval-horizon", type=int, default=530)
     p.add_argument("--horizons", type=int, nargs="+", default=[300, 530, 700])
     p.add_argument("--json", default=None, help="also write the raw figures here")
     args = p.parse_args()
+    from emos_plugin.learner import MORL_BASELINES, LEARNER_PRESETS
+
+    if args.learner != MORL_BASELINES and args.learner not in LEARNER_PRESETS:
+        p.error(f"--learner must be {MORL_BASELINES!r} or an env of LEARNER_PRESETS ({sorted(LEARNER_PRESETS)}); "
+                f"got {args.learner!r}")
+    try:
+        for env_id in args.envs:
+            _learner(args, env_id)
+    except ValueError as err:
+        p.error(f"--steps-per-iteration: {err}")
     load_start, t0 = os.getloadavg(), time.perf_counter()
     pairs = [(algo, env_id) for algo in args.algos for env_id in args.envs]
     rows = []
