@@ -153,8 +153,39 @@ def resolve_algo(name: str, preset: str | None = None, overrides: dict | None = 
     merged = _merge(merged, overrides.get(base, {}))
     if variant:
         merged = _merge(merged, overrides.get(name, {}))
+    merged = complete_named_learner(merged, name, base)
     train, bench = merged.pop("train", {}), merged.pop("bench", {})
     return AlgoSpec(base, variant, merged, train, bench)
+
+
+LEARNER_FROM = "from"  # the key of a `learner` table that names the learner its fields go on top of
+
+
+def complete_named_learner(params: dict, name: str, algo: str) -> dict:
+    """``params`` whose ``learner`` table names its base learner (``from = "morl-baselines"``, morl-baselines'
+    MOPPO values, or an env id of ``LEARNER_PRESETS``, that env's entry) with that table replaced by the complete
+    learner it makes: the named learner < the table's fields < the flat learner arguments (EMOS's and PGMORL's
+    MOPPO arguments; PGMORL-frozen refuses one that contradicts the table). Every LearnerConfig field is then set,
+    so no env's ``LEARNER_PRESETS`` entry reaches it: a fixed, named learner on every env. Other ``params`` are
+    returned unchanged (a table without ``from`` takes the env's preset where it sets no field). ``ValueError``
+    naming ``name`` on an unknown learner name, field or a bad value."""
+    table = params.get("learner")
+    if not isinstance(table, dict) or LEARNER_FROM not in table:
+        return params
+    from emos_plugin.learner import LEGACY_ARGS, learner_for
+
+    fields_ = {k: v for k, v in table.items() if k != LEARNER_FROM}
+    flat = {k: params[k] for k in LEGACY_ARGS if k in params}
+    if algo == "pgmorl-frozen":
+        from benchmarks.adapters.pgmorl_learner import check_agreement
+
+        check_agreement(fields_, flat, name)
+    try:
+        values = {**learner_for("", table[LEARNER_FROM]).to_dict(), **fields_}
+        complete = learner_for("", values, **flat).to_dict()
+    except ValueError as err:
+        raise ValueError(f"{name}: learner (from = {table[LEARNER_FROM]!r}): {err}") from None
+    return {**params, "learner": complete}
 
 
 # What the adapters of benchmarks/adapters/ pass themselves (a --set of these would clash) and

@@ -13,6 +13,7 @@ from benchmarks.cli import main
 from benchmarks.config import CONFIG_DIR, parse_overrides, parse_protocol, resolve_algo, resolve_env, validate_spec
 from benchmarks.runner import run_one
 from benchmarks.space import LEARNER_SPACE, grid_space, load_space, nest_params
+from emos_plugin.learner import LEARNER_PRESETS, LearnerConfig
 from tests.benchmark_helpers import tiny_env
 from tests.test_benchmarks_tune import FakeAdapter, fake_adapter  # noqa: F401 (fixture)
 
@@ -26,8 +27,8 @@ def test_raw_scalarization_variant_reaches_the_learner(algo):
 
     spec = resolve_algo(f"{algo}@raw-scalarization", "m1")
     validate_spec(spec)
-    assert spec.params["learner"] == {"scalarization": "raw"}
-    assert learner_for(ENV, spec.params["learner"]).scalarization == "raw"
+    assert spec.params["learner"]["scalarization"] == "raw"  # the complete learner: morl-baselines' values, raw
+    assert learner_for(ENV, spec.params["learner"]) == LearnerConfig(scalarization="raw")
     assert resolve_algo(algo, "m1").params.get("learner") is None  # the plain rows keep MOPPO's scalarization
 
 
@@ -211,3 +212,92 @@ def test_a_trial_on_a_named_learner_goes_on_top_of_that_learner(monkeypatch):
     assert nested["pop_size"] == 1 and nested["learner"]["scalarization"] == "raw"
     resolved = L.learner_for(ENV, nested["learner"])
     assert resolved == L.LearnerConfig(scalarization="raw")  # the env's preset does not come back
+
+
+# Every LearnerConfig field at a value none of the benchmark's learners uses (a filled env preset).
+EVERY_FIELD = dict(actor_hidden=[7, 5], critic_hidden=[9], activation="relu", log_std_init=-1.5, ortho_init=False,
+                   num_envs=3, steps_per_iteration=96, num_minibatches=6, update_epochs=3, learning_rate=1e-3,
+                   anneal_lr=True, anneal_floor=0.5, gamma=0.97, gae=False, gae_lambda=0.8, clip_coef=0.3,
+                   ent_coef=0.01, vf_coef=1.5, clip_vloss=False, max_grad_norm=2.0, norm_adv=False, target_kl=0.05,
+                   normalize_obs=False, obs_clip=4.0, normalize_reward=False, reward_clip=3.0, scalarization="raw")
+# Variants that are a fixed, named learner (rl-baselines3-zoo's, morl-baselines' with either scalarization).
+FIXED = ["emos@zoo-learner", "moppo-indep@zoo-learner-training", "pgmorl-frozen@zoo-learner",
+         "emos@raw-scalarization", "moppo-indep@raw-scalarization", "emos@morl-baselines",
+         "moppo-indep@morl-baselines", "emos@eval-budget-morl-baselines", "moppo-indep@eval-budget-morl-baselines-training"]
+
+
+def _resolved(name: str, preset: str = "m1"):
+    """(learner, schedule counts) that ``name`` trains with on ENV, resolved as the adapters resolve them."""
+    from benchmarks.adapters.pgmorl_learner import resolve_learner
+    from benchmarks.config import emos_configs, scheduled_params
+
+    spec = resolve_algo(name, preset)
+    validate_spec(spec)
+    learner = resolve_learner(ENV, spec.params)[1] if spec.algo == "pgmorl-frozen" else emos_configs(spec, ENV)[1]
+    counts = scheduled_params(spec, ENV)
+    return learner, (counts["warmup_iterations"], counts["evolutionary_iterations"])
+
+
+def test_every_field_of_the_filled_preset_is_set_and_off_every_default():
+    assert set(EVERY_FIELD) == set(LearnerConfig().to_dict())  # a new field must be given a value here
+    filled = LearnerConfig.from_dict(EVERY_FIELD).to_dict()
+    assert all(filled[k] != v for k, v in LearnerConfig().to_dict().items())
+
+
+@pytest.mark.parametrize("name", FIXED)
+def test_a_fixed_named_learner_variant_keeps_its_learner_and_schedule_under_a_filled_preset(monkeypatch, name):
+    monkeypatch.setitem(LEARNER_PRESETS, ENV, {})
+    empty = _resolved(name)
+    monkeypatch.setitem(LEARNER_PRESETS, ENV, dict(EVERY_FIELD))
+    assert _resolved(name) == empty
+
+
+@pytest.mark.parametrize("name", ["emos", "moppo-indep", "pgmorl-frozen@tuned", "emos@eval-budget"])
+def test_the_env_s_learner_rows_follow_a_filled_preset(monkeypatch, name):
+    monkeypatch.setitem(LEARNER_PRESETS, ENV, dict(EVERY_FIELD))
+    learner, _ = _resolved(name, None)
+    assert learner == LearnerConfig.from_dict(EVERY_FIELD)
+
+
+def test_the_fixed_learners_are_the_ones_their_comments_name(monkeypatch):
+    monkeypatch.setitem(LEARNER_PRESETS, ENV, dict(EVERY_FIELD))
+    zoo = LearnerConfig(actor_hidden=(256, 256), critic_hidden=(256, 256), activation="relu", log_std_init=-2.0,
+                        ortho_init=False, num_envs=4, steps_per_iteration=512, num_minibatches=32, update_epochs=20,
+                        learning_rate=2.0633e-5, anneal_lr=False, gamma=0.98, gae_lambda=0.92, clip_coef=0.1,
+                        ent_coef=4.01762e-4, vf_coef=0.58096, max_grad_norm=0.8, scalarization="normalized")
+    for name, want in (("emos@zoo-learner", (zoo, (40, 8))), ("moppo-indep@zoo-learner-training", (zoo, (40, 4))),
+                       ("pgmorl-frozen@zoo-learner", (zoo, (32, 16))),
+                       ("emos@raw-scalarization", (LearnerConfig(scalarization="raw"), (10, 2))),
+                       ("moppo-indep@morl-baselines", (LearnerConfig(), (10, 1)))):
+        assert _resolved(name) == want, name
+
+
+def test_a_named_learner_table_takes_its_fields_then_the_flat_arguments(monkeypatch):
+    from benchmarks.config import complete_named_learner
+
+    monkeypatch.setitem(LEARNER_PRESETS, ENV, dict(EVERY_FIELD))
+    monkeypatch.setitem(LEARNER_PRESETS, "mo-halfcheetah-v4", {"ent_coef": 0.02, "update_epochs": 4})
+    params = {"pop_size": 2, "update_epochs": 7, "learner": {"from": "mo-halfcheetah-v4", "ent_coef": 0.03,
+                                                             "update_epochs": 5}}
+    got = complete_named_learner(params, "emos@x", "emos")
+    assert got["pop_size"] == 2 and got["update_epochs"] == 7
+    assert LearnerConfig.from_dict(got["learner"]) == LearnerConfig(ent_coef=0.03, update_epochs=7)
+    plain = {"learner": {"ent_coef": 0.03}}  # no `from`: the env's preset fills the rest later
+    assert complete_named_learner(plain, "emos@x", "emos") == plain
+    with pytest.raises(ValueError, match=r"emos@x: learner \(from = 'pgmorl'\): learner must be 'morl-baselines' or an env"):
+        complete_named_learner({"learner": {"from": "pgmorl"}}, "emos@x", "emos")
+    with pytest.raises(ValueError, match=r"emos@x: learner \(from = 'morl-baselines'\): unknown learner field\(s\) \['width'\]"):
+        complete_named_learner({"learner": {"from": "morl-baselines", "width": 3}}, "emos@x", "emos")
+    with pytest.raises(ValueError, match="pgmorl-frozen@x: learner.ent_coef = 0.03 contradicts PGMORL's argument ent_coef"):
+        complete_named_learner({"ent_coef": 0.0, "learner": {"from": "morl-baselines", "ent_coef": 0.03}},
+                               "pgmorl-frozen@x", "pgmorl-frozen")
+
+
+def test_a_set_learner_field_goes_on_top_of_a_named_learner_variant(monkeypatch):
+    monkeypatch.setitem(LEARNER_PRESETS, ENV, dict(EVERY_FIELD))
+    over = parse_overrides(["emos@raw-scalarization.learner.ent_coef=0.01", "emos@raw-scalarization.num_envs=2"])
+    spec = resolve_algo("emos@raw-scalarization", "m1", over)
+    validate_spec(spec, over)
+    from benchmarks.config import emos_configs
+
+    assert emos_configs(spec, ENV)[1] == LearnerConfig(scalarization="raw", ent_coef=0.01, num_envs=2)
