@@ -3,7 +3,8 @@
 :class:`LearnerConfig` holds every MOPPO hyperparameter EMOS, the control, the workers, checkpoints
 and inference use, plus what morl-baselines' MOPPO hard-codes (network widths, activation, initial
 log-std, orthogonal init, observation and reward normalization and clipping). Its defaults are
-morl-baselines' MOPPO values as PGMORL builds it, so a default run is morl-baselines' learner.
+morl-baselines' MOPPO values as PGMORL builds it; an env's :data:`LEARNER_PRESETS` entry (tuned values)
+replaces them field by field, so a default run is morl-baselines' learner only on an env without one.
 :class:`LearnerNet` (a ``MOPPONet``) and :class:`ConfiguredMOPPO` (a ``MOPPO``) build from it and
 override only what is configured; MOPPO's rollout and update are morl-baselines' own.
 
@@ -44,10 +45,20 @@ LEGACY_ARGS = ("num_envs", "steps_per_iteration", "net_arch", "num_minibatches",
 
 # Per-env learner defaults that ``EMOS(env_id)`` applies when the user passes no learner value for a
 # field (``learner_for``). Values come only from committed sweeps of the control (``python -m benchmarks
-# tune`` with benchmarks/configs/tune_space_learner.toml, tuning seeds >= 100); none is committed yet,
-# so every env, listed or not, trains with morl-baselines' MOPPO values (LearnerConfig's defaults).
+# tune`` with benchmarks/configs/tune_space_learner.toml, tuning seed 100; docs/tuning.md, "The learner
+# sweep"): the best of the second stage's 4-member controls at 1M env steps, evaluations charged.
+# An env without values (hopper's second stage has not run) trains with morl-baselines' MOPPO values
+# (LearnerConfig's defaults).
 LEARNER_PRESETS: dict[str, dict[str, Any]] = {
-    "mo-halfcheetah-v4": {},
+    # study moppo-indep-mo-halfcheetah-v4-steps1000000-m1 in benchmarks/tuning/learner-halfcheetah.db,
+    # trial 3 (first-stage trial 56): hypervolume 47,494 against 16,514 with morl-baselines' MOPPO
+    "mo-halfcheetah-v4": {
+        "scalarization": "raw", "actor_hidden": [256, 256], "critic_hidden": [256, 256], "activation": "tanh",
+        "log_std_init": -1.072612278777568, "ortho_init": True, "steps_per_iteration": 512, "num_minibatches": 32,
+        "update_epochs": 5, "learning_rate": 0.0005906950499786371, "anneal_lr": False, "gamma": 0.99,
+        "gae_lambda": 0.911610983340103, "clip_coef": 0.2, "ent_coef": 0.001699028160188682,
+        "vf_coef": 0.9432890394095487, "max_grad_norm": 0.8115340255776136,
+    },
     "mo-hopper-2d-v4": {},
 }
 
