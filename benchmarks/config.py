@@ -319,7 +319,8 @@ def _check_moppo_values(spec: AlgoSpec) -> None:
 def emos_configs(spec: AlgoSpec, env_id: str = "") -> tuple:
     """(:class:`~emos_plugin.EMOSConfig`, :class:`~emos_plugin.learner.LearnerConfig`) that ``EMOS(env_id,
     **spec.params)`` resolves for an EMOS-family spec: its parameters over the code's defaults (preset, EMOSConfig
-    fields, the env's ``LEARNER_PRESETS`` entry; ``env_id`` "" takes none). ``ValueError`` on a bad value."""
+    fields, the preset's learner: the env's ``LEARNER_PRESETS`` entry unless the preset names one,
+    ``emos_plugin.config.PRESET_LEARNERS``; ``env_id`` "" takes no entry). ``ValueError`` on a bad value."""
     import inspect
 
     from benchmarks.registry import adapters
@@ -329,10 +330,10 @@ def emos_configs(spec: AlgoSpec, env_id: str = "") -> tuple:
     params = spec.params
     default_pop = inspect.signature(_algorithm_class(spec.algo).__init__).parameters["pop_size"].default
     config_keys = {f.name for f in fields(EMOSConfig)}
-    config = preset_config(params.get("preset") or adapters()[spec.algo].default_preset,
-                           params.get("pop_size", default_pop),
+    preset = params.get("preset") or adapters()[spec.algo].default_preset
+    config = preset_config(preset, params.get("pop_size", default_pop),
                            **{k: v for k, v in params.items() if k in config_keys and k != "pop_size"})
-    learner = learner_for(env_id, params.get("learner"), **{k: params.get(k) for k in LEGACY_ARGS})
+    learner = learner_for(env_id, params.get("learner"), preset=preset, **{k: params.get(k) for k in LEGACY_ARGS})
     return config, learner
 
 
@@ -346,7 +347,13 @@ def scheduled_params(spec: AlgoSpec, env_id: str) -> dict:
     if _SAME_KEYS_AS.get(spec.algo, spec.algo) != "emos" and not (spec.algo == "pgmorl-frozen"
                                                                   and "learner" in spec.params):
         return dict(spec.params)
-    return {**spec.params, **schedule_counts(spec.params, env_id)}
+    if spec.algo == "pgmorl-frozen":
+        return {**spec.params, **schedule_counts(spec.params, env_id)}
+    from benchmarks.registry import adapters
+
+    # the preset the adapter builds EMOS with, so the counts follow the preset's learner (PRESET_LEARNERS)
+    preset = {"preset": spec.params.get("preset") or adapters()[spec.algo].default_preset}
+    return {**spec.params, **schedule_counts({**spec.params, **preset}, env_id)}
 
 
 SCHEDULE = "schedule"  # the section of a resolved configuration with the counts the agent is built with

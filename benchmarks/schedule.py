@@ -2,8 +2,9 @@
 
 The rule (configs/algorithms.toml): an EMOS-family spec (``emos``, ``moppo-indep``), or a ``pgmorl-frozen`` spec
 with a ``learner`` table, that does not set the iteration size itself (``num_envs`` / ``steps_per_iteration``,
-EMOS's and PGMORL's flat arguments) trains with its resolved learner's (the env's ``LEARNER_PRESETS`` entry over
-:class:`~emos_plugin.learner.LearnerConfig`'s defaults, then its ``learner`` table); its ``warmup_iterations``
+EMOS's and PGMORL's flat arguments) trains with its resolved learner's (its preset's learner, the env's
+``LEARNER_PRESETS`` entry unless the preset names one, over :class:`~emos_plugin.learner.LearnerConfig`'s defaults,
+then its ``learner`` table); its ``warmup_iterations``
 and ``evolutionary_iterations`` are stated for iterations of :data:`REFERENCE_BATCH` env steps
 (morl-baselines' MOPPO as PGMORL builds it: 4 envs x 2,048 steps) and are rescaled, per env, to the same env
 steps for the learner's real batch (rounded, at least 1). A spec that sets the iteration size keeps its counts
@@ -28,11 +29,14 @@ def sets_iteration_size(params: Mapping[str, Any]) -> bool:
 def learner_batch(params: Mapping[str, Any], env_id: str = "") -> int:
     """Env steps of one MOPPO iteration of a member of an EMOS-family spec on ``env_id`` (num_envs x
     steps_per_iteration of the learner ``EMOS(env_id, **params)`` resolves: flat arguments over the ``learner``
-    table over the env's preset over LearnerConfig's defaults; ``env_id`` "" takes no preset).
+    table over the preset's learner, ``params["preset"]``'s (``emos_plugin.config.PRESET_LEARNERS``; the env's
+    ``LEARNER_PRESETS`` entry when it names none or is absent) over LearnerConfig's defaults; ``env_id`` ""
+    takes no env entry).
     ``ValueError`` on a bad learner value."""
     from emos_plugin.learner import LEGACY_ARGS, learner_for
 
-    return learner_for(env_id, params.get("learner"), **{k: params.get(k) for k in LEGACY_ARGS}).batch_size
+    return learner_for(env_id, params.get("learner"), preset=params.get("preset"),
+                       **{k: params.get(k) for k in LEGACY_ARGS}).batch_size
 
 
 def stated_batch(params: Mapping[str, Any], env_id: str = "") -> int:

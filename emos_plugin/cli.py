@@ -30,11 +30,13 @@ def add_train_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--preset", choices=list(PRESETS), default="default",
                    help="named EMOS configuration: default, thesis, or independent (the control)")
     p.add_argument("--num-envs", type=int, default=None,
-                   help="training sub-envs per member, >= 1 (default: the env's learner, as EMOS(): its "
-                        "emos_plugin.learner.LEARNER_PRESETS entry, else morl-baselines' 4)")
+                   help="training sub-envs per member, >= 1 (default: the preset's learner, as EMOS(): "
+                        "morl-baselines' 4 under --preset thesis, else the env's "
+                        "emos_plugin.learner.LEARNER_PRESETS entry, else 4)")
     p.add_argument("--steps-per-iteration", type=int, default=None,
-                   help="rollout length per sub-env and iteration, >= 1 (default: the env's learner, as EMOS(): "
-                        "its LEARNER_PRESETS entry, else morl-baselines' 2048)")
+                   help="rollout length per sub-env and iteration, >= 1 (default: the preset's learner, as "
+                        "EMOS(): morl-baselines' 2048 under --preset thesis, else the env's LEARNER_PRESETS "
+                        "entry, else 2048)")
     p.add_argument("--warmup-iterations", type=int, default=None,
                    help="MOPPO iterations per member in the warm-up, >= 1 (default: derived from --steps, "
                         "emos_plugin.config.budget_schedule, as EMOS())")
@@ -123,7 +125,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     if args.torch_threads < 0:
         raise ValueError(f"--torch-threads must be an integer >= 0 (0: torch's default); got {args.torch_threads}")
-    resolve_learner_sizes(args)  # --num-envs / --steps-per-iteration left out: the env's learner's
+    resolve_learner_sizes(args)  # --num-envs / --steps-per-iteration left out: the preset's learner's
     config = train_config(args.preset, args.pop_size, _config_overrides(args))
     try:
         check_parallel(args.workers, args.backend, args.address, config.member_normalizers)

@@ -6,7 +6,7 @@
   unknown option (argparse takes a token starting with '-' for an option unless it is one plain number).
 - :func:`check_resume`: ``--resume`` into a checkpoint of another run is refused, naming what differs.
 - :func:`train_config`: the EMOS configuration of ``emos train``'s options, an error blamed on the option.
-- :func:`resolve_learner_sizes`: ``--num-envs`` / ``--steps-per-iteration`` left out take the env's learner's.
+- :func:`resolve_learner_sizes`: ``--num-envs`` / ``--steps-per-iteration`` left out take the preset's learner's.
 """
 
 from __future__ import annotations
@@ -77,8 +77,10 @@ def check_resume(ckpt: dict, args: argparse.Namespace, config: dict, allow_chang
         raise ValueError(f"--resume: the checkpoint cannot continue with {', '.join(bad)}: these sizes cannot change")
     init = {"seed": args.seed, "gamma": args.gamma, "warmup_iterations": args.warmup_iterations,
             "evolutionary_iterations": args.evolutionary_iterations}
-    # the learner the command line builds: the env's defaults with --num-envs / --steps-per-iteration
-    learner = learner_for(args.env, None, num_envs=args.num_envs, steps_per_iteration=args.steps_per_iteration)
+    # the learner the command line builds: the preset's (the env's entry unless --preset names one) with
+    # --num-envs / --steps-per-iteration
+    learner = learner_for(args.env, None, preset=args.preset, num_envs=args.num_envs,
+                          steps_per_iteration=args.steps_per_iteration)
     init.update({f"learner.{k}": v for k, v in learner.to_dict().items()})
     try:
         check_env_stack(ckpt, config["env_stack"])  # not allowed even with --allow-config-change
@@ -100,15 +102,17 @@ def train_config(preset: str, pop_size: int, overrides: dict):
 
 
 def resolve_learner_sizes(args: argparse.Namespace) -> None:
-    """Set ``args.num_envs`` / ``args.steps_per_iteration`` left out (None) to the env's learner's, in place:
-    :func:`emos_plugin.learner.learner_for` of ``args.env`` (its ``LEARNER_PRESETS`` entry, else
-    morl-baselines' 4 x 2048), as ``EMOS(env_id)`` resolves them; a given value is kept. ``ValueError``
-    naming the option on a bad value (an integer >= 1)."""
+    """Set ``args.num_envs`` / ``args.steps_per_iteration`` left out (None) to the run's learner's, in place:
+    :func:`emos_plugin.learner.learner_for` of ``args.env`` under ``args.preset`` (--preset thesis:
+    morl-baselines' 4 x 2048; the others: the env's ``LEARNER_PRESETS`` entry, else 4 x 2048), as
+    ``EMOS(env_id, preset=...)`` resolves them; a given value is kept. ``ValueError`` naming the option on a
+    bad value (an integer >= 1)."""
     from emos_plugin.learner import learner_for
 
     for option, name in (("--num-envs", "num_envs"), ("--steps-per-iteration", "steps_per_iteration")):
         value = getattr(args, name)
         if value is not None and value < 1:
             raise ValueError(f"{option} must be an integer >= 1; got {value}")
-    learner = learner_for(args.env, None, num_envs=args.num_envs, steps_per_iteration=args.steps_per_iteration)
+    learner = learner_for(args.env, None, preset=getattr(args, "preset", None), num_envs=args.num_envs,
+                          steps_per_iteration=args.steps_per_iteration)
     args.num_envs, args.steps_per_iteration = learner.num_envs, learner.steps_per_iteration

@@ -291,6 +291,22 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
+# The learner each preset trains with when the user gives none (or a dict of some fields): a learner name of
+# :func:`emos_plugin.learner.learner_for` ("morl-baselines": morl-baselines' MOPPO values, the learner the
+# thesis trained with, whatever the env's tuned entry), or absent: the env's ``LEARNER_PRESETS`` entry.
+PRESET_LEARNERS: dict[str, str] = {"thesis": "morl-baselines"}
+
+
+def preset_learner(preset: Optional[str]) -> Optional[str]:
+    """The learner name preset ``preset`` trains with (:data:`PRESET_LEARNERS`), or None (the env's entry;
+    also for ``preset`` None). ``ValueError`` on an unknown preset."""
+    if preset is None:
+        return None
+    if preset not in PRESETS:
+        raise ValueError(f"preset must be one of {list(PRESETS)}; got {preset!r}")
+    return PRESET_LEARNERS.get(preset)
+
+
 def preset_config(preset: str, pop_size: int, **overrides: Any) -> EMOSConfig:
     """The :class:`EMOSConfig` of a named preset (``PRESETS``), with ``overrides`` applied on top."""
     if preset not in PRESETS:

@@ -117,9 +117,11 @@ class EMOS(Generation, MemberExecution, RunLogging, RunState, PGMORL):
 
         Args (beyond PGMORL's):
             learner: the base learner, a :class:`emos_plugin.learner.LearnerConfig` (complete) or a dict
-                of its fields on top of the env's entry of :data:`emos_plugin.learner.LEARNER_PRESETS`
-                (default: that entry, else morl-baselines' MOPPO values), or a name: "morl-baselines" (those
-                values whatever the env) or an env id of LEARNER_PRESETS.
+                of its fields on top of the preset's learner (default: that learner; preset "thesis":
+                morl-baselines' MOPPO values, :data:`emos_plugin.config.PRESET_LEARNERS`; the others: the env's
+                entry of :data:`emos_plugin.learner.LEARNER_PRESETS`, else morl-baselines' MOPPO values), or a
+                name, which wins over the preset's: "morl-baselines" (those values whatever the env) or an env
+                id of LEARNER_PRESETS.
             wandb_mode: "online", "offline" or "disabled"; default: ``$WANDB_MODE`` or "offline".
             wandb_dir: folder of the wandb run files (default: wandb's, ./wandb).
             wandb_tags: tags of the wandb run.
@@ -146,7 +148,7 @@ class EMOS(Generation, MemberExecution, RunLogging, RunState, PGMORL):
         self._pool = None
         check_schedule(warmup_iterations, evolutionary_iterations)
         self.learner = learner_for(
-            env_id, learner, num_envs=num_envs, steps_per_iteration=steps_per_iteration, net_arch=net_arch,
+            env_id, learner, preset=preset, num_envs=num_envs, steps_per_iteration=steps_per_iteration, net_arch=net_arch,
             num_minibatches=num_minibatches, update_epochs=update_epochs, learning_rate=learning_rate,
             anneal_lr=anneal_lr, clip_coef=clip_coef, ent_coef=ent_coef, vf_coef=vf_coef, clip_vloss=clip_vloss,
             max_grad_norm=max_grad_norm, norm_adv=norm_adv, target_kl=target_kl, gae=gae, gae_lambda=gae_lambda)

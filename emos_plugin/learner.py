@@ -32,7 +32,7 @@ from morl_baselines.single_policy.ser import mo_ppo
 from morl_baselines.single_policy.ser.mo_ppo import MOPPO, MOPPONet
 from torch import nn
 
-from emos_plugin.config import DEFAULT_ENV_STACK, check_moppo_batch
+from emos_plugin.config import DEFAULT_ENV_STACK, check_moppo_batch, preset_learner
 from emos_plugin.normalization import NormalizerState, ObservationStats
 
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
@@ -43,7 +43,7 @@ LEGACY_ARGS = ("num_envs", "steps_per_iteration", "net_arch", "num_minibatches",
                "target_kl", "gae", "gae_lambda")
 
 # Per-env learner defaults that ``EMOS(env_id)`` applies when the user passes no learner value for a
-# field (``learner_for``). Values come only from committed sweeps of the control (``python -m benchmarks
+# field (``learner_for``), under every preset that names no learner of its own (``config.PRESET_LEARNERS``). Values come only from committed sweeps of the control (``python -m benchmarks
 # tune`` with benchmarks/configs/tune_space_learner.toml, tuning seeds >= 100); none is committed yet,
 # so every env, listed or not, trains with morl-baselines' MOPPO values (LearnerConfig's defaults).
 LEARNER_PRESETS: dict[str, dict[str, Any]] = {
@@ -238,25 +238,34 @@ class LearnerConfig:
 MORL_BASELINES = "morl-baselines"  # the learner name of LearnerConfig's defaults (morl-baselines' MOPPO values)
 
 
-def learner_for(env_id: str, learner: Union[LearnerConfig, Mapping[str, Any], str, None] = None,
-                **explicit: Any) -> LearnerConfig:
-    """The learner of a run: LearnerConfig's defaults, the env's :data:`LEARNER_PRESETS` entry, then ``learner``,
-    then ``explicit`` (EMOS's PGMORL-style arguments that were given; None values are ignored).
+def _named_values(name: str) -> dict[str, Any]:
+    """The entry of learner name ``name`` over LearnerConfig's defaults ("morl-baselines": none; an env id of
+    :data:`LEARNER_PRESETS`: its entry). ``ValueError`` on another name."""
+    if name != MORL_BASELINES and name not in LEARNER_PRESETS:
+        raise _bad("learner", f"{MORL_BASELINES!r} or an env of LEARNER_PRESETS ({sorted(LEARNER_PRESETS)})", name)
+    return dict(LEARNER_PRESETS.get(name, {}))
 
-    A :class:`LearnerConfig` instance is complete: the env preset does not apply under it. A dict
-    overrides the env preset field by field. A name picks a learner whatever the env: ``"morl-baselines"``
-    (LearnerConfig's defaults, no preset) or an env id of :data:`LEARNER_PRESETS` (that env's entry).
-    ``net_arch`` sets both the actor's and the critic's widths.
+
+def learner_for(env_id: str, learner: Union[LearnerConfig, Mapping[str, Any], str, None] = None, *,
+                preset: Optional[str] = None, **explicit: Any) -> LearnerConfig:
+    """The learner of a run: LearnerConfig's defaults, the base entry, then ``learner``, then ``explicit``
+    (EMOS's PGMORL-style arguments that were given; None values are ignored).
+
+    The base entry is the learner ``preset`` names (:data:`emos_plugin.config.PRESET_LEARNERS`: "thesis" trains
+    with morl-baselines' MOPPO values, whatever the env) or, for a preset that names none (and ``preset`` None),
+    the env's :data:`LEARNER_PRESETS` entry. A :class:`LearnerConfig` instance is complete: no entry applies
+    under it. A dict overrides the base entry field by field. A name picks a learner whatever the env and the
+    preset: ``"morl-baselines"`` (LearnerConfig's defaults, no entry) or an env id of :data:`LEARNER_PRESETS`
+    (that env's entry). ``net_arch`` sets both the actor's and the critic's widths.
     """
     if isinstance(learner, LearnerConfig):
         values = learner.to_dict()
     elif learner is None or isinstance(learner, Mapping):
-        values = {**LearnerConfig().to_dict(), **LEARNER_PRESETS.get(env_id, {}), **dict(learner or {})}
+        named = preset_learner(preset)
+        base = _named_values(named) if named is not None else LEARNER_PRESETS.get(env_id, {})
+        values = {**LearnerConfig().to_dict(), **base, **dict(learner or {})}
     elif isinstance(learner, str):
-        if learner != MORL_BASELINES and learner not in LEARNER_PRESETS:
-            raise _bad("learner", f"{MORL_BASELINES!r} or an env of LEARNER_PRESETS ({sorted(LEARNER_PRESETS)})",
-                       learner)
-        values = {**LearnerConfig().to_dict(), **LEARNER_PRESETS.get(learner, {})}
+        values = {**LearnerConfig().to_dict(), **_named_values(learner)}
     else:
         raise ValueError("learner must be a LearnerConfig, a dict of its fields, a learner name or None; got "
                          f"{type(learner).__name__}")

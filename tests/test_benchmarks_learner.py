@@ -252,6 +252,31 @@ def test_a_fixed_named_learner_variant_keeps_its_learner_and_schedule_under_a_fi
     assert _resolved(name) == empty
 
 
+# Variants that train as the thesis trains: preset "thesis"'s learner (morl-baselines' MOPPO values).
+THESIS = ["emos@thesis", "moppo-indep@thesis-training"]
+
+
+@pytest.mark.parametrize("name", THESIS)
+def test_the_thesis_variants_keep_morl_baselines_learner_and_schedule_under_a_filled_preset(monkeypatch, name):
+    monkeypatch.setitem(LEARNER_PRESETS, ENV, {})
+    empty = _resolved(name)
+    assert empty[0] == LearnerConfig()
+    monkeypatch.setitem(LEARNER_PRESETS, ENV, dict(EVERY_FIELD))
+    assert _resolved(name) == empty
+
+
+def test_the_thesis_and_its_control_train_the_same_learner_as_the_thesis_preset(monkeypatch):
+    # emos@thesis takes its learner from the preset (PRESET_LEARNERS), its control names it in algorithms.toml
+    from emos_plugin.config import PRESET_LEARNERS
+    from emos_plugin.learner import learner_for
+
+    monkeypatch.setitem(LEARNER_PRESETS, ENV, dict(EVERY_FIELD))
+    assert resolve_algo("moppo-indep@thesis-training", "m1").params["learner"] == PRESET_LEARNERS["thesis"]
+    for preset in ("m1", None):
+        thesis, control = _resolved("emos@thesis", preset)[0], _resolved("moppo-indep@thesis-training", preset)[0]
+        assert thesis == control == learner_for(ENV, None, preset="thesis") == learner_for(ENV, "morl-baselines")
+
+
 @pytest.mark.parametrize("name", ["emos", "moppo-indep", "pgmorl-frozen@tuned", "emos@eval-budget"])
 def test_the_env_s_learner_rows_follow_a_filled_preset(monkeypatch, name):
     monkeypatch.setitem(LEARNER_PRESETS, ENV, dict(EVERY_FIELD))

@@ -180,6 +180,33 @@ def test_train_sizes_left_out_are_the_env_learners(tmp_path, monkeypatch, flags,
     assert (seen["num_envs"], seen["steps_per_iteration"]) == expected
 
 
+@pytest.mark.parametrize("preset, flags, expected", [("thesis", [], (4, 2048)), ("default", [], (2, 64)),
+                                                     ("independent", [], (2, 64)),
+                                                     ("thesis", ["--steps-per-iteration", "128"], (4, 128))])
+def test_train_sizes_left_out_are_the_presets_learners(tmp_path, monkeypatch, preset, flags, expected):
+    """--preset thesis trains with morl-baselines' learner (4 x 2048) whatever the env's filled entry; the other
+    presets take the entry; EMOS is built with that preset and those sizes, the learner EMOS(preset=...) resolves."""
+    import emos_plugin
+    from emos_plugin import learner as L
+
+    monkeypatch.setitem(L.LEARNER_PRESETS, "mo-hopper-2d-v4", {"num_envs": 2, "steps_per_iteration": 64,
+                                                               "num_minibatches": 4, "learning_rate": 1e-3})
+    seen = {}
+
+    class Built(Exception):
+        pass
+
+    def fake_emos(*args, **kwargs):
+        seen.update(kwargs)
+        raise Built
+
+    monkeypatch.setattr(emos_plugin, "EMOS", fake_emos)
+    with pytest.raises(Built):
+        main(["train", "--env", "mo-hopper-2d-v4", "--steps", "1000000", "--out", str(tmp_path / "r"),
+              "--wandb-mode", "disabled", "--no-progress", "--preset", preset, *flags])
+    assert (seen["preset"], seen["num_envs"], seen["steps_per_iteration"]) == (preset, *expected)
+
+
 def test_train_budget_check_uses_the_env_learners_rollout(tmp_path, monkeypatch, capsys):
     # pop 4 x warm-up 1 x the entry's 2 x 64 steps = 512 (morl-baselines' 4 x 2048 would ask for 32,768)
     from emos_plugin import learner as L

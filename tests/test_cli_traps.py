@@ -153,6 +153,30 @@ def test_resume_precheck_refuses_a_checkpoint_with_another_learner():
     check_resume(other, args, config, allow_changes=True)  # allowed explicitly
 
 
+def test_resume_precheck_builds_the_presets_learner(monkeypatch):
+    # --preset thesis resumes a checkpoint of morl-baselines' learner (what EMOS(preset="thesis") trained) under a
+    # filled env entry, and refuses one of the entry's learner as another run
+    import argparse
+
+    from emos_plugin import learner as L
+    from emos_plugin.cliargs import check_resume
+    from emos_plugin.config import preset_config
+
+    monkeypatch.setitem(L.LEARNER_PRESETS, "mo-hopper-2d-v4", {"learning_rate": 1e-3, "update_epochs": 3})
+    args = argparse.Namespace(env="mo-hopper-2d-v4", pop_size=4, num_envs=2, steps_per_iteration=64, seed=0,
+                              gamma=0.99, warmup_iterations=1, evolutionary_iterations=1, preset="thesis")
+    config = preset_config("thesis", 4).to_dict()
+    init = {"pop_size": 4, "seed": 0, "gamma": 0.99, "warmup_iterations": 1, "evolutionary_iterations": 1}
+    thesis = L.learner_for(args.env, "morl-baselines", num_envs=2, steps_per_iteration=64)
+    ckpt = {"init_args": {**init, "learner": thesis.to_dict()}, "emos_config": config, "preset": "thesis"}
+    check_resume(ckpt, args, config, allow_changes=False)
+    tuned = {**ckpt, "init_args": {**init, "learner": L.learner_for(args.env, None, num_envs=2,
+                                                                    steps_per_iteration=64).to_dict()}}
+    with pytest.raises(ValueError, match=r"--resume: the checkpoint is of a different run .*learner.learning_rate "
+                                         r"0.001 -> 0.0003"):
+        check_resume(tuned, args, config, allow_changes=False)
+
+
 def test_resume_precheck_keeps_the_checkpoints_stack():
     # a checkpoint without an env_stack entry (written before it was recorded) trained per-env: the default command
     # line (vector) is refused, naming --env-stack, even with --allow-config-change; --env-stack per-env resumes it

@@ -111,6 +111,45 @@ def test_emos_consults_the_env_preset_and_explicit_args_win(monkeypatch):
     assert explicit.learner.update_epochs == 3
 
 
+# A filled env entry: several fields off morl-baselines' values (none of them sizes, so SMALL's sizes apply).
+TUNED = {"learning_rate": 5e-4, "activation": "relu", "actor_hidden": [24, 24], "critic_hidden": [24, 24],
+         "clip_coef": 0.1, "gae_lambda": 0.9, "ent_coef": 0.01}
+
+
+def test_a_preset_that_names_a_learner_trains_with_it_whatever_the_env_entry(monkeypatch):
+    from emos_plugin.config import PRESETS
+
+    monkeypatch.setattr(L, "LEARNER_PRESETS", {"tuned-env": dict(TUNED)})
+    tuned = L.LearnerConfig.from_dict({**L.LearnerConfig().to_dict(), **TUNED})
+    assert L.learner_for("tuned-env", preset="thesis") == L.learner_for("tuned-env", "morl-baselines") \
+        == L.LearnerConfig()
+    for preset in ("default", "independent", None):  # no learner of their own: the env's entry
+        assert L.learner_for("tuned-env", preset=preset) == tuned, preset
+    assert set(PRESETS) >= {"default", "thesis", "independent"}
+    # a dict goes on top of the preset's learner field by field; a name or a LearnerConfig wins over it
+    on_thesis = L.learner_for("tuned-env", {"update_epochs": 3}, preset="thesis", learning_rate=1e-3)
+    assert on_thesis == L.LearnerConfig(update_epochs=3, learning_rate=1e-3)
+    assert L.learner_for("unknown-env", "tuned-env", preset="thesis") == tuned
+    assert L.learner_for("tuned-env", L.LearnerConfig(update_epochs=3), preset="thesis") == \
+        L.LearnerConfig(update_epochs=3)
+    with pytest.raises(ValueError, match=r"preset must be one of \['default', 'thesis', 'independent'\]; got 'x'"):
+        L.learner_for("tuned-env", preset="x")
+
+
+def test_emos_thesis_preset_trains_morl_baselines_learner_under_a_filled_env_entry(monkeypatch):
+    monkeypatch.setitem(L.LEARNER_PRESETS, ENV, dict(TUNED))
+    sizes = {k: SMALL[k] for k in ("num_envs", "steps_per_iteration", "num_minibatches", "update_epochs")}
+    thesis = EMOS(ENV, seed=0, preset="thesis", **SMALL)
+    assert thesis.learner == L.learner_for(ENV, "morl-baselines", **sizes)
+    assert thesis.learner.learning_rate == 3e-4 and thesis.agents[0].optimizer.param_groups[0]["lr"] == 3e-4
+    default = EMOS(ENV, seed=0, **SMALL)  # the default preset takes the env's entry
+    assert default.learner == L.LearnerConfig.from_dict({**L.LearnerConfig().to_dict(), **TUNED, **sizes})
+    given = EMOS(ENV, seed=0, preset="thesis", learner={"learning_rate": 1e-3}, **SMALL)  # a dict on morl-baselines'
+    assert given.learner == L.LearnerConfig.from_dict({**L.LearnerConfig().to_dict(), "learning_rate": 1e-3, **sizes})
+    named = EMOS(ENV, seed=0, preset="thesis", learner=ENV, **SMALL)  # a learner name wins over the preset's
+    assert named.learner == default.learner
+
+
 def test_emos_builds_its_learners_and_env_from_the_config():
     import gymnasium as gym
     from mo_gymnasium.wrappers import MOClipReward, MONormalizeReward
