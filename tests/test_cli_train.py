@@ -12,6 +12,27 @@ TINY = ["--num-envs", "2", "--steps-per-iteration", "128", "--warmup-iterations"
         "--evolutionary-iterations", "1", "--no-progress"]
 
 
+def built_kwargs(monkeypatch, tmp_path, steps: int, *flags: str) -> dict:
+    """The keyword arguments `emos train` on hopper with ``steps`` and ``flags`` builds EMOS with (EMOS replaced
+    by a stub that stops the run before anything is written)."""
+    import emos_plugin
+
+    seen = {}
+
+    class Built(Exception):
+        pass
+
+    def fake_emos(*args, **kwargs):
+        seen.update(kwargs)
+        raise Built
+
+    monkeypatch.setattr(emos_plugin, "EMOS", fake_emos)
+    with pytest.raises(Built):
+        main(["train", "--env", "mo-hopper-2d-v4", "--steps", str(steps), "--out", str(tmp_path / "r"),
+              "--wandb-mode", "disabled", *flags])
+    return seen
+
+
 def test_train_writes_front_and_summary(tmp_path):
     out = tmp_path / "run"
     # warm-up 4 x 256, then 2 generations of (1 update + 1 child fine-tune) x 256 steps
@@ -79,21 +100,7 @@ def test_train_rejects_bad_parallel_settings_before_any_folder(tmp_path, capsys,
 @pytest.mark.parametrize("flag, expected", [(["--member-normalizers"], True), (["--no-member-normalizers"], False),
                                             ([], None)])
 def test_member_normalizers_flag_reaches_the_configuration(tmp_path, monkeypatch, flag, expected):
-    import emos_plugin
-
-    seen = {}
-
-    class Built(Exception):
-        pass
-
-    def fake_emos(*args, **kwargs):
-        seen.update(kwargs)
-        raise Built
-
-    monkeypatch.setattr(emos_plugin, "EMOS", fake_emos)
-    with pytest.raises(Built):
-        main(["train", "--env", "mo-hopper-2d-v4", "--steps", "100000", "--out", str(tmp_path / "r"),
-              "--wandb-mode", "disabled", *TINY, *flag])
+    seen = built_kwargs(monkeypatch, tmp_path, 100000, *TINY, *flag)
     assert seen.get("member_normalizers") is expected  # None: not given, the preset decides
 
 
@@ -102,21 +109,7 @@ def test_member_normalizers_flag_reaches_the_configuration(tmp_path, monkeypatch
                                                     ([], "default", "vector"), ([], "thesis", "per-env")])
 def test_env_stack_flag_reaches_the_configuration(tmp_path, monkeypatch, flag, preset, expected):
     # without --env-stack the preset decides: the default's vector stack, the thesis's per-env one
-    import emos_plugin
-
-    seen = {}
-
-    class Built(Exception):
-        pass
-
-    def fake_emos(*args, **kwargs):
-        seen.update(kwargs)
-        raise Built
-
-    monkeypatch.setattr(emos_plugin, "EMOS", fake_emos)
-    with pytest.raises(Built):
-        main(["train", "--env", "mo-hopper-2d-v4", "--steps", "100000", "--out", str(tmp_path / "r"),
-              "--wandb-mode", "disabled", "--preset", preset, *TINY, *flag])
+    seen = built_kwargs(monkeypatch, tmp_path, 100000, "--preset", preset, *TINY, *flag)
     from emos_plugin.config import preset_config
 
     given = {k: v for k, v in seen.items() if k == "env_stack"}
@@ -128,21 +121,9 @@ def test_env_stack_flag_reaches_the_configuration(tmp_path, monkeypatch, flag, p
 def test_torch_threads_are_set_before_the_run_is_built(tmp_path, monkeypatch, flag, expected):
     import torch
 
-    import emos_plugin
-
     calls = []
-
-    class Built(Exception):
-        pass
-
-    def fake_emos(*args, **kwargs):
-        raise Built
-
     monkeypatch.setattr(torch, "set_num_threads", calls.append)
-    monkeypatch.setattr(emos_plugin, "EMOS", fake_emos)
-    with pytest.raises(Built):
-        main(["train", "--env", "mo-hopper-2d-v4", "--steps", "100000", "--out", str(tmp_path / "r"),
-              "--wandb-mode", "disabled", *TINY, *flag])
+    built_kwargs(monkeypatch, tmp_path, 100000, *TINY, *flag)
     assert calls == expected  # 0 leaves torch's own default
 
 
@@ -159,24 +140,11 @@ def test_negative_torch_threads_are_refused_before_any_folder(tmp_path, capsys):
 def test_train_sizes_left_out_are_the_env_learners(tmp_path, monkeypatch, flags, expected):
     """Without --num-envs / --steps-per-iteration `emos train` builds EMOS with the env's learner's rollout (its
     LEARNER_PRESETS entry), as EMOS(env_id) does, not morl-baselines' 4 x 2048 over the entry; a given value wins."""
-    import emos_plugin
     from emos_plugin import learner as L
 
     monkeypatch.setitem(L.LEARNER_PRESETS, "mo-hopper-2d-v4", {"num_envs": 2, "steps_per_iteration": 64,
                                                                "num_minibatches": 4})
-    seen = {}
-
-    class Built(Exception):
-        pass
-
-    def fake_emos(*args, **kwargs):
-        seen.update(kwargs)
-        raise Built
-
-    monkeypatch.setattr(emos_plugin, "EMOS", fake_emos)
-    with pytest.raises(Built):
-        main(["train", "--env", "mo-hopper-2d-v4", "--steps", "100000", "--out", str(tmp_path / "r"),
-              "--wandb-mode", "disabled", "--no-progress", *flags])
+    seen = built_kwargs(monkeypatch, tmp_path, 100000, "--no-progress", *flags)
     assert (seen["num_envs"], seen["steps_per_iteration"]) == expected
 
 
@@ -186,24 +154,11 @@ def test_train_sizes_left_out_are_the_env_learners(tmp_path, monkeypatch, flags,
 def test_train_sizes_left_out_are_the_presets_learners(tmp_path, monkeypatch, preset, flags, expected):
     """--preset thesis trains with morl-baselines' learner (4 x 2048) whatever the env's filled entry; the other
     presets take the entry; EMOS is built with that preset and those sizes, the learner EMOS(preset=...) resolves."""
-    import emos_plugin
     from emos_plugin import learner as L
 
     monkeypatch.setitem(L.LEARNER_PRESETS, "mo-hopper-2d-v4", {"num_envs": 2, "steps_per_iteration": 64,
                                                                "num_minibatches": 4, "learning_rate": 1e-3})
-    seen = {}
-
-    class Built(Exception):
-        pass
-
-    def fake_emos(*args, **kwargs):
-        seen.update(kwargs)
-        raise Built
-
-    monkeypatch.setattr(emos_plugin, "EMOS", fake_emos)
-    with pytest.raises(Built):
-        main(["train", "--env", "mo-hopper-2d-v4", "--steps", "1000000", "--out", str(tmp_path / "r"),
-              "--wandb-mode", "disabled", "--no-progress", "--preset", preset, *flags])
+    seen = built_kwargs(monkeypatch, tmp_path, 1000000, "--no-progress", "--preset", preset, *flags)
     assert (seen["preset"], seen["num_envs"], seen["steps_per_iteration"]) == (preset, *expected)
 
 
