@@ -47,8 +47,8 @@ LEGACY_ARGS = ("num_envs", "steps_per_iteration", "net_arch", "num_minibatches",
 # field (``learner_for``), under every preset that names no learner of its own (``config.PRESET_LEARNERS``).
 # Values come only from committed sweeps of the control (``python -m benchmarks tune`` with
 # benchmarks/configs/tune_space_learner.toml, tuning seed 100; docs/tuning.md, "The learner sweep"): the best
-# of the second stage's 4-member controls at 1M env steps, evaluations charged. An env without values
-# (hopper's second stage has not run) trains with morl-baselines' MOPPO values (LearnerConfig's defaults).
+# of the second stage's 4-member controls at 1M env steps, evaluations charged. An env without an entry
+# trains with morl-baselines' MOPPO values (LearnerConfig's defaults).
 LEARNER_PRESETS: dict[str, dict[str, Any]] = {
     # study moppo-indep-mo-halfcheetah-v4-steps1000000-m1 in benchmarks/tuning/learner-halfcheetah.db,
     # trial 3 (first-stage trial 56): hypervolume 47,494 against 16,514 with morl-baselines' MOPPO
@@ -59,7 +59,15 @@ LEARNER_PRESETS: dict[str, dict[str, Any]] = {
         "gae_lambda": 0.911610983340103, "clip_coef": 0.2, "ent_coef": 0.001699028160188682,
         "vf_coef": 0.9432890394095487, "max_grad_norm": 0.8115340255776136,
     },
-    "mo-hopper-2d-v4": {},
+    # study moppo-indep-mo-hopper-2d-v4-steps1000000-m1 in benchmarks/tuning/learner-hopper.db,
+    # trial 0 (first-stage trial 52): hypervolume 106,922 against 99,488 with morl-baselines' MOPPO
+    "mo-hopper-2d-v4": {
+        "scalarization": "raw", "actor_hidden": [64, 64], "critic_hidden": [256, 256], "activation": "relu",
+        "log_std_init": -0.16537563777064265, "ortho_init": True, "steps_per_iteration": 1024, "num_minibatches": 64,
+        "update_epochs": 16, "learning_rate": 0.0002006458965288516, "anneal_lr": False, "gamma": 0.995,
+        "gae_lambda": 0.953073679648104, "clip_coef": 0.1, "ent_coef": 4.150150285985558e-06,
+        "vf_coef": 0.8662149703081555, "max_grad_norm": 0.7340071400907566,
+    },
 }
 
 
