@@ -37,6 +37,10 @@ def add_train_parser(sub: argparse._SubParsersAction) -> None:
                    help="rollout length per sub-env and iteration, >= 1 (default: the preset's learner, as "
                         "EMOS(): morl-baselines' 2048 under --preset thesis, else the env's LEARNER_PRESETS "
                         "entry, else 2048)")
+    p.add_argument("--num-minibatches", type=int, default=None,
+                   help="minibatches per epoch, in [1, num_envs x steps_per_iteration // 2] (default: the preset's "
+                        "learner, as EMOS(): morl-baselines' 32 under --preset thesis, else the env's "
+                        "LEARNER_PRESETS entry, else 32)")
     p.add_argument("--warmup-iterations", type=int, default=None,
                    help="MOPPO iterations per member in the warm-up, >= 1 (default: derived from --steps, "
                         "emos_plugin.config.budget_schedule, as EMOS())")
@@ -125,7 +129,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     if args.torch_threads < 0:
         raise ValueError(f"--torch-threads must be an integer >= 0 (0: torch's default); got {args.torch_threads}")
-    resolve_learner_sizes(args)  # --num-envs / --steps-per-iteration left out: the preset's learner's
+    resolve_learner_sizes(args)  # --num-envs / --steps-per-iteration / --num-minibatches left out: the learner's
     config = train_config(args.preset, args.pop_size, _config_overrides(args))
     try:
         check_parallel(args.workers, args.backend, args.address, config.member_normalizers)
@@ -158,7 +162,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 
         torch.set_num_threads(args.torch_threads)
     agent = EMOS(args.env, seed=args.seed, pop_size=args.pop_size, num_envs=args.num_envs,
-                 steps_per_iteration=args.steps_per_iteration, warmup_iterations=args.warmup_iterations,
+                 steps_per_iteration=args.steps_per_iteration, num_minibatches=args.num_minibatches,
+                 warmup_iterations=args.warmup_iterations,
                  evolutionary_iterations=args.evolutionary_iterations, gamma=args.gamma,
                  log=args.wandb_mode != "disabled", wandb_mode=args.wandb_mode, wandb_dir=str(out),
                  project_name=args.project, progress_bar=not args.no_progress, preset=args.preset,

@@ -80,7 +80,8 @@ def check_resume(ckpt: dict, args: argparse.Namespace, config: dict, allow_chang
     # the learner the command line builds: the preset's (the env's entry unless --preset names one) with
     # --num-envs / --steps-per-iteration
     learner = learner_for(args.env, None, preset=args.preset, num_envs=args.num_envs,
-                          steps_per_iteration=args.steps_per_iteration)
+                          steps_per_iteration=args.steps_per_iteration,
+                          num_minibatches=getattr(args, "num_minibatches", None))
     init.update({f"learner.{k}": v for k, v in learner.to_dict().items()})
     try:
         check_env_stack(ckpt, config["env_stack"])  # not allowed even with --allow-config-change
@@ -102,17 +103,26 @@ def train_config(preset: str, pop_size: int, overrides: dict):
 
 
 def resolve_learner_sizes(args: argparse.Namespace) -> None:
-    """Set ``args.num_envs`` / ``args.steps_per_iteration`` left out (None) to the run's learner's, in place:
-    :func:`emos_plugin.learner.learner_for` of ``args.env`` under ``args.preset`` (--preset thesis:
-    morl-baselines' 4 x 2048; the others: the env's ``LEARNER_PRESETS`` entry, else 4 x 2048), as
-    ``EMOS(env_id, preset=...)`` resolves them; a given value is kept. ``ValueError`` naming the option on a
-    bad value (an integer >= 1)."""
+    """Set ``args.num_envs`` / ``args.steps_per_iteration`` / ``args.num_minibatches`` left out (None) to the
+    run's learner's, in place: :func:`emos_plugin.learner.learner_for` of ``args.env`` under ``args.preset``
+    (--preset thesis: morl-baselines' 4 x 2048 in 32 minibatches; the others: the env's ``LEARNER_PRESETS``
+    entry, else the same), as ``EMOS(env_id, preset=...)`` resolves them; a given value is kept. ``ValueError``
+    naming the option on a bad value (an integer >= 1; the minibatches at least 2 steps each)."""
     from emos_plugin.learner import learner_for
 
-    for option, name in (("--num-envs", "num_envs"), ("--steps-per-iteration", "steps_per_iteration")):
-        value = getattr(args, name)
+    options = (("--num-envs", "num_envs"), ("--steps-per-iteration", "steps_per_iteration"),
+               ("--num-minibatches", "num_minibatches"))
+    for option, name in options:
+        value = getattr(args, name, None)
         if value is not None and value < 1:
             raise ValueError(f"{option} must be an integer >= 1; got {value}")
-    learner = learner_for(args.env, None, preset=getattr(args, "preset", None), num_envs=args.num_envs,
-                          steps_per_iteration=args.steps_per_iteration)
+    try:
+        learner = learner_for(args.env, None, preset=getattr(args, "preset", None), num_envs=args.num_envs,
+                              steps_per_iteration=args.steps_per_iteration,
+                              num_minibatches=getattr(args, "num_minibatches", None))
+    except ValueError as err:
+        if not str(err).startswith("num_minibatches"):
+            raise
+        raise ValueError(f"--num-envs/--steps-per-iteration/--num-minibatches: {err}") from None
     args.num_envs, args.steps_per_iteration = learner.num_envs, learner.steps_per_iteration
+    args.num_minibatches = learner.num_minibatches

@@ -43,18 +43,24 @@ def _check_int(name: str, value: int, low: int, high: int | None = None) -> None
         raise ValueError(f"{name} must be an integer {bound}; got {value!r}")
 
 
-def check_moppo_batch(num_envs: int, steps_per_iteration: int, num_minibatches: int) -> None:
-    """Refuse MOPPO settings whose minibatches would be empty (``ValueError`` naming the rule).
+def check_moppo_batch(num_envs: int, steps_per_iteration: int, num_minibatches: int, norm_adv: bool = True) -> None:
+    """Refuse MOPPO settings whose minibatches would be empty or, with ``norm_adv``, of one step (``ValueError``).
 
     MOPPO splits its batch of ``num_envs * steps_per_iteration`` steps into minibatches of
     ``batch // num_minibatches`` steps; more minibatches than steps gives minibatches of 0 steps,
-    on which MOPPO's update loop fails (``range() arg 3 must not be zero``).
+    on which MOPPO's update loop fails (``range() arg 3 must not be zero``). With ``norm_adv`` MOPPO
+    standardizes each minibatch's advantages by their std, undefined for one step: NaN losses and
+    parameters, so it needs minibatches of at least 2 steps.
     """
     batch = int(num_envs) * int(steps_per_iteration)
     if int(num_minibatches) > batch:
         raise ValueError(f"num_minibatches must be <= num_envs x steps_per_iteration = {num_envs} x "
                          f"{steps_per_iteration} = {batch} (MOPPO's minibatch size is the batch // num_minibatches, "
                          f"which would be 0); got {num_minibatches}")
+    if norm_adv and batch // int(num_minibatches) < 2:
+        raise ValueError(f"num_minibatches must be <= num_envs x steps_per_iteration // 2 = {batch // 2} with "
+                         f"norm_adv (a minibatch of one step has no advantage std: NaN updates); got {num_minibatches} "
+                         f"for {num_envs} x {steps_per_iteration} steps")
 
 
 def warmup_steps(warmup_iterations: int, pop_size: int, num_envs: int, steps_per_iteration: int) -> int:

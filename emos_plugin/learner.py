@@ -183,7 +183,7 @@ class LearnerConfig:
         _check_int("steps_per_iteration", self.steps_per_iteration, 1)
         _check_int("update_epochs", self.update_epochs, 1)
         _check_int("num_minibatches", self.num_minibatches, 1)
-        check_moppo_batch(self.num_envs, self.steps_per_iteration, self.num_minibatches)
+        check_moppo_batch(self.num_envs, self.steps_per_iteration, self.num_minibatches, self.norm_adv)
         _check_real("log_std_init", self.log_std_init, -20.0, 2.0)
         _check_real("learning_rate", self.learning_rate, 0.0, 1.0, low_open=True, high_open=True)
         _check_real("anneal_floor", self.anneal_floor, 0.0, 1.0, low_open=True)

@@ -13,7 +13,7 @@ from emos_plugin.cli import build_parser, main
 from emos_plugin.cliargs import join_negative_values
 from emos_plugin.config import DEFAULT_GAMMA
 
-TINY = ["--env", "mo-hopper-2d-v4", "--pop-size", "3", "--num-envs", "2", "--steps-per-iteration", "32",
+TINY = ["--env", "mo-hopper-2d-v4", "--pop-size", "3", "--num-envs", "2", "--steps-per-iteration", "32", "--num-minibatches", "2",
         "--warmup-iterations", "1", "--evolutionary-iterations", "1", "--no-progress"]
 WARMUP = 1 * 3 * 2 * 32
 

@@ -57,6 +57,26 @@ def test_bad_values_are_refused_naming_field_and_range(field, value, message):
         L.LearnerConfig(**{field: value})
 
 
+def test_one_step_minibatches_are_refused_with_norm_adv_only():
+    # 2 x 8 = 16 steps in 16 minibatches: MOPPO's per-minibatch advantage std of one step is NaN
+    assert torch.isnan(torch.tensor([0.5]).std())
+    with pytest.raises(ValueError, match=r"num_minibatches must be <= num_envs x steps_per_iteration // 2 = 8 with "
+                                         r"norm_adv .*got 16 for 2 x 8 steps"):
+        L.LearnerConfig(num_envs=2, steps_per_iteration=8, num_minibatches=16)
+    L.LearnerConfig(num_envs=2, steps_per_iteration=8, num_minibatches=8)  # 2-step minibatches
+    L.LearnerConfig(num_envs=2, steps_per_iteration=8, num_minibatches=16, norm_adv=False)
+
+
+def test_an_env_entry_with_small_given_sizes_is_refused_before_building(monkeypatch):
+    """The hopper entry's 64 minibatches on a 2 x 32 rollout the caller gives: refused, not NaN updates."""
+    import mo_gymnasium as mo_gym
+
+    assert L.LEARNER_PRESETS["mo-hopper-2d-v4"]["num_minibatches"] == 64
+    monkeypatch.setattr(mo_gym, "make", lambda *a, **k: pytest.fail("an env was built"))
+    with pytest.raises(ValueError, match=r"num_minibatches must be <= num_envs x steps_per_iteration // 2 = 32"):
+        EMOS("mo-hopper-2d-v4", pop_size=3, num_envs=2, steps_per_iteration=32, warmup_iterations=1)
+
+
 def test_emos_refuses_a_bad_learner_before_building_anything(monkeypatch):
     import mo_gymnasium as mo_gym
 

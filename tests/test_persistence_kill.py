@@ -241,7 +241,7 @@ def test_kill_points_parse_and_refuse_bad_text():
             KillPoint.parse(bad)
 
 
-KILL_CLI = ["--env", "mo-hopper-2d-v4", "--pop-size", "3", "--num-envs", "2", "--steps-per-iteration", "32",
+KILL_CLI = ["--env", "mo-hopper-2d-v4", "--pop-size", "3", "--num-envs", "2", "--steps-per-iteration", "32", "--num-minibatches", "2",
             "--warmup-iterations", "1", "--evolutionary-iterations", "1", "--wandb-mode", "disabled", "--no-progress",
             "--seed", "2", "--workers", "2", "--member-normalizers"]
 
