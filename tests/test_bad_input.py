@@ -90,7 +90,11 @@ def test_train_rejects_bad_ref_point_and_small_budget(tiny_kwargs):
 def test_moppo_batch_rule_on_its_own():
     from emos_plugin.config import check_moppo_batch
 
-    check_moppo_batch(2, 8, 16)  # minibatches of one step work
+    check_moppo_batch(2, 8, 8)  # minibatches of two steps work
+    check_moppo_batch(2, 8, 16, norm_adv=False)  # of one step only without per-minibatch advantage standardization
+    with pytest.raises(ValueError, match=r"num_minibatches must be <= num_envs x steps_per_iteration // 2 = 8 with "
+                                         r"norm_adv"):
+        check_moppo_batch(2, 8, 16)
     with pytest.raises(ValueError, match="num_minibatches must be <= num_envs x steps_per_iteration = 2 x 8 = 16"):
         check_moppo_batch(2, 8, 17)
 

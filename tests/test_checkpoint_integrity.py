@@ -17,8 +17,10 @@ import torch
 from emos_plugin import EMOS
 from emos_plugin import persistence as P
 
+# morl-baselines' learner whatever the env's LEARNER_PRESETS entry, so the network shapes below are its 64x64
 KW = dict(seed=0, pop_size=3, num_envs=2, steps_per_iteration=64, warmup_iterations=1, evolutionary_iterations=1,
-          num_minibatches=2, update_epochs=1, gamma=0.99, log=False, progress_bar=False, num_eval_episodes=1)
+          num_minibatches=2, update_epochs=1, gamma=0.99, log=False, progress_bar=False, num_eval_episodes=1,
+          learner="morl-baselines")
 REF = np.array([-100.0, -100.0])
 
 

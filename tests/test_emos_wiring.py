@@ -18,8 +18,11 @@ from emos_plugin.normalization import NormalizerState
 from emos_plugin.weights import candidate_weights
 
 REF = np.array([-100.0, -100.0])
+# morl-baselines' learner (normalized scalarization) whatever the env's LEARNER_PRESETS entry: the weights
+# computed by hand below are the ones handed to the learner unconverted
 SMALL = dict(num_envs=2, steps_per_iteration=64, warmup_iterations=1, evolutionary_iterations=1,
-             num_minibatches=2, update_epochs=1, num_eval_episodes=2, log=False, progress_bar=False)
+             num_minibatches=2, update_epochs=1, num_eval_episodes=2, log=False, progress_bar=False,
+             learner="morl-baselines")
 
 
 def _agent(env_id="mo-hopper-2d-v4", seed=0, **kw):
