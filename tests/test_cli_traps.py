@@ -89,7 +89,9 @@ def finished(tmp_path_factory):
 @pytest.mark.slow
 @pytest.mark.parametrize("change, needle", [
     (["--seed", "1"], "seed 0 -> 1"),
-    (["--preset", "thesis", "--env-stack", "vector"], "preset 'default' -> 'thesis'"),  # the checkpoint's stack
+    # a preset that keeps the env's learner (thesis trains morl-baselines' networks, whose widths differ from
+    # hopper's tuned entry: the checkpoint's networks cannot load into them)
+    (["--preset", "independent"], "preset 'default' -> 'independent'"),
     (["--member-normalizers"], "emos_config.member_normalizers False -> True"),
 ])
 def test_resume_refuses_another_run_before_wandb_unless_allowed(finished, tmp_path, capsys, caplog, change, needle):
