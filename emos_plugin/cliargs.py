@@ -78,7 +78,7 @@ def check_resume(ckpt: dict, args: argparse.Namespace, config: dict, allow_chang
     init = {"seed": args.seed, "gamma": args.gamma, "warmup_iterations": args.warmup_iterations,
             "evolutionary_iterations": args.evolutionary_iterations}
     # the learner the command line builds: the preset's (the env's entry unless --preset names one) with
-    # --num-envs / --steps-per-iteration
+    # --num-envs / --steps-per-iteration / --num-minibatches
     learner = learner_for(args.env, None, preset=args.preset, num_envs=args.num_envs,
                           steps_per_iteration=args.steps_per_iteration,
                           num_minibatches=getattr(args, "num_minibatches", None))

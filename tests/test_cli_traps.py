@@ -199,3 +199,27 @@ def test_resume_precheck_keeps_the_checkpoints_stack():
                                              r"'vector' .*cannot be allowed.*\(emos train --env-stack per-env\)$"):
             check_resume(old, args, EMOSConfig().to_dict(), allow_changes=allowed)
     check_resume(old, args, EMOSConfig(env_stack="per-env").to_dict(), allow_changes=False)  # not a change
+
+
+def test_minibatches_left_out_take_the_learner_s_and_a_given_count_is_kept():
+    import argparse
+
+    from emos_plugin.cliargs import resolve_learner_sizes
+
+    def args():
+        return argparse.Namespace(env="mo-hopper-2d-v4", preset="default", num_envs=None, steps_per_iteration=None,
+                                  num_minibatches=None)
+
+    left_out = args()
+    resolve_learner_sizes(left_out)
+    assert (left_out.num_envs, left_out.steps_per_iteration, left_out.num_minibatches) == (4, 1024, 64)  # the entry
+    small = args()
+    small.num_envs, small.steps_per_iteration = 2, 32  # the entry's 64 minibatches would be of one step
+    with pytest.raises(ValueError, match=r"^--num-envs/--steps-per-iteration/--num-minibatches: num_minibatches must "
+                                         r"be <= num_envs x steps_per_iteration // 2 = 32"):
+        resolve_learner_sizes(small)
+    given = args()
+    given.num_envs, given.steps_per_iteration, given.num_minibatches = 2, 32, 2
+    resolve_learner_sizes(given)
+    assert given.num_minibatches == 2
+    assert build_parser().parse_args(["train", "--env", "e", "--steps", "1", "--num-minibatches", "8"]).num_minibatches == 8
