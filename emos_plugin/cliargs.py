@@ -59,7 +59,8 @@ def check_resume(ckpt: dict, args: argparse.Namespace, config: dict, allow_chang
     another learner) is refused unless ``allow_changes``
     (--allow-config-change); the library logs the changes when it restores the checkpoint. Another
     --env-stack than the checkpoint's (``"per-env"`` for one written without the entry) is always refused, and so
-    is a checkpoint whose members a subclass's own ``make_learner`` built (the command line trains MOPPO members).
+    are other network widths (``actor_hidden`` / ``critic_hidden``: the saved networks cannot load into them) and
+    a checkpoint whose members a subclass's own ``make_learner`` built (the command line trains MOPPO members).
     """
     from emos_plugin.learner import learner_for
     from emos_plugin.persistence import (DEFAULT_LEARNER, check_env_stack, check_learner, comparable_args,
@@ -75,13 +76,20 @@ def check_resume(ckpt: dict, args: argparse.Namespace, config: dict, allow_chang
     bad = [f"{opt} {value} (checkpoint: {saved.get(k)!r})" for k, (opt, value) in sizes.items() if saved.get(k) != value]
     if bad:
         raise ValueError(f"--resume: the checkpoint cannot continue with {', '.join(bad)}: these sizes cannot change")
-    init = {"seed": args.seed, "gamma": args.gamma, "warmup_iterations": args.warmup_iterations,
-            "evolutionary_iterations": args.evolutionary_iterations}
     # the learner the command line builds: the preset's (the env's entry unless --preset names one) with
     # --num-envs / --steps-per-iteration / --num-minibatches
     learner = learner_for(args.env, None, preset=args.preset, num_envs=args.num_envs,
                           steps_per_iteration=args.steps_per_iteration,
                           num_minibatches=getattr(args, "num_minibatches", None))
+    widths = [f"{k} {list(getattr(learner, k))} (checkpoint: {list(saved[f'learner.{k}'])})"
+              for k in ("actor_hidden", "critic_hidden")
+              if f"learner.{k}" in saved and list(saved[f"learner.{k}"]) != list(getattr(learner, k))]
+    if widths:  # the saved networks cannot load into other widths, so --allow-config-change cannot allow this
+        raise ValueError(f"--resume: the checkpoint's networks cannot load into --preset {args.preset}'s learner on "
+                         f"{args.env}: {', '.join(widths)}; network widths cannot change, not even with --allow-config-change "
+                         f"(the checkpoint's preset: {ckpt.get('preset', 'unknown')!r})")
+    init = {"seed": args.seed, "gamma": args.gamma, "warmup_iterations": args.warmup_iterations,
+            "evolutionary_iterations": args.evolutionary_iterations}
     init.update({f"learner.{k}": v for k, v in learner.to_dict().items()})
     try:
         check_env_stack(ckpt, config["env_stack"])  # not allowed even with --allow-config-change

@@ -179,6 +179,28 @@ def test_resume_precheck_builds_the_presets_learner(monkeypatch):
         check_resume(tuned, args, config, allow_changes=False)
 
 
+def test_resume_precheck_refuses_other_network_widths_even_when_changes_are_allowed():
+    # hopper's entry trains a 256x256 critic, --preset thesis morl-baselines' 64x64 one: the saved critic cannot
+    # load, so the command line is refused before anything opens, naming the widths, with or without the flag
+    import argparse
+
+    from emos_plugin.cliargs import check_resume
+    from emos_plugin.config import preset_config
+    from emos_plugin.learner import learner_for
+
+    args = argparse.Namespace(env="mo-hopper-2d-v4", pop_size=4, num_envs=2, steps_per_iteration=64, seed=0,
+                              gamma=0.99, warmup_iterations=1, evolutionary_iterations=1, preset="thesis")
+    init = {"pop_size": 4, "seed": 0, "gamma": 0.99, "warmup_iterations": 1, "evolutionary_iterations": 1,
+            "learner": learner_for(args.env, None, num_envs=2, steps_per_iteration=64).to_dict()}
+    ckpt = {"init_args": init, "emos_config": preset_config("default", 4).to_dict(), "preset": "default"}
+    for allowed in (False, True):
+        with pytest.raises(ValueError, match=r"^--resume: the checkpoint's networks cannot load into --preset thesis's "
+                                             r"learner on mo-hopper-2d-v4: critic_hidden \[64, 64\] \(checkpoint: "
+                                             r"\[256, 256\]\); network widths cannot change, not even with "
+                                             r"--allow-config-change \(the checkpoint's preset: 'default'\)$"):
+            check_resume(ckpt, args, preset_config("thesis", 4).to_dict(), allow_changes=allowed)
+
+
 def test_resume_precheck_keeps_the_checkpoints_stack():
     # a checkpoint without an env_stack entry (written before it was recorded) trained per-env: the default command
     # line (vector) is refused, naming --env-stack, even with --allow-config-change; --env-stack per-env resumes it
