@@ -80,7 +80,8 @@ def rule_entries(record: dict) -> list[dict]:
             pop = final.get("population")
             if pop is not None:
                 a = {**{m: pop.get(m) for m in METRICS}, "front": pop.get("front") or [], "known": True,
-                     "note": f"final population ({pop.get('num_policies')} policies)"}
+                     "note": f"final population ({pop.get('num_policies')} policies)",
+                     "policies": pop.get("num_policies")}
             elif protocol == NO_POPULATION:
                 a = _unknown("the algorithm's own archive evaluations: no population among them")
             else:
@@ -99,4 +100,5 @@ def rule_table(records: list[dict]):
 
     rows = [e for r in records for e in rule_entries(r)]
     return pd.DataFrame(rows, columns=["run_id", "algo", "variant", "label", "env", "seed", "budget", "protocol",
-                                       "rule", *METRICS, "front", "known", "note"])
+                                       "rule", *METRICS, "front", "known", "note", "policies"])
+

@@ -156,3 +156,20 @@ def test_the_default_and_its_control_can_be_named_per_experiment():
     assert set(fam.entries) == {(rule, "steps1000", ENV, "EMOS[shared-norm]", "MOPPO-indep[shared-training]")
                                 for rule in ("kept", "final")}
     assert "default configuration of these runs: EMOS[shared-norm]" in family_section(fam)
+
+
+def test_final_populations_section_lists_each_runs_points_and_spread_and_skips_the_others():
+    from benchmarks.populations import population_table
+
+    emos = [_row("emos", "EMOS", 3, "steps1000", "frozen-obs", 1000, [[90, 0], [0, 90], [30, 30]], True,
+                 population=[[30, 30], [0, 90], [10, 40]])]
+    capql = [_row("capql", "CAPQL", 3, "steps1000", "conditioned", 1000, [[40, 20]], True)]
+    old = [_row("pgmorl", "PGMORL", 3, "steps1000", "frozen-obs", 1000, [[10, 10]], True)]  # no population
+    section = population_table(rule_table([_record("emos", "EMOS", 3, emos), _record("capql", "CAPQL", 3, capql),
+                                           _record("pgmorl", "PGMORL", 3, old)]))
+    lines = [ln for ln in section.splitlines() if ln.startswith(f"| {ENV} ")]
+    # the population's front is recorded as given (the runner stores its Pareto front); sorted by objective 1,
+    # spread 30 - 0 = 30 and 90 - 30 = 60
+    assert lines == [f"| {ENV} | steps1000 | EMOS | frozen-obs | 3 | 3 | 3 | (0.0, 90.0); (10.0, 40.0); (30.0, 30.0) "
+                     f"| 30.0, 60.0 |"]
+    assert population_table(rule_table([_record("capql", "CAPQL", 3, capql)])) == ""
