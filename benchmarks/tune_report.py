@@ -9,7 +9,7 @@ import re
 from dataclasses import fields
 from pathlib import Path
 
-from benchmarks.config import CONFIG_DIR
+from benchmarks.config import CONFIG_DIR, LEARNER_FROM
 from benchmarks.space import nest_params
 from benchmarks.tune import RESOLVED, done_trials, open_storage, quiet_experimental
 
@@ -140,10 +140,25 @@ def learner_table(params: dict) -> dict:
     return out
 
 
+def pinned_learner(resolved: dict) -> dict:
+    """A resolved learner (LearnerConfig fields) as a ``learner`` table that builds exactly it on every env:
+    ``from = "morl-baselines"`` and every field, a field that is None left out (TOML has no null) when
+    LearnerConfig's default is None too; ``ValueError`` naming a None field whose default is not."""
+    from emos_plugin.learner import LearnerConfig
+
+    defaults = LearnerConfig().to_dict()
+    bad = [k for k, v in resolved.items() if v is None and defaults.get(k) is not None]
+    if bad:
+        raise ValueError(f"cannot write the learner's {', '.join(bad)} = None as TOML (the default is not None)")
+    return {LEARNER_FROM: "morl-baselines", **{k: v for k, v in resolved.items() if v is not None}}
+
+
 def write_variant(study, variant: str, url: str, command: str, path: Path = TUNED_FILE,
                   base: str | list[str] = "emos") -> Path:
     """The best trial's parameters as ``[variants.VARIANT]`` of ``path`` (other variants of the file kept);
-    ``base`` is one algorithm or a list (a variant of each)."""
+    ``base`` is one algorithm or a list (a variant of each). The learner the study recorded (its resolved
+    configuration) is written in full, the trial's learner values over it, so the variant trains the trial's
+    learner even after the env's ``LEARNER_PRESETS`` entry changes."""
     best = study.best_trial
     settings = study.user_attrs.get("tune", {})
     blocks = read_variant_blocks(path)
@@ -156,9 +171,17 @@ def write_variant(study, variant: str, url: str, command: str, path: Path = TUNE
              f"# command: {command}",
              f"[variants.{variant}]", f"base = {_toml_value(base)}"]
     nested = learner_table(nest_params(best.params))
+    resolved = (settings.get(RESOLVED) or {}).get("learner")
+    if resolved:  # every field of the learner the trials trained with, under the trial's own values
+        nested["learner"] = {**pinned_learner(resolved), **(nested.get("learner") or {})}
+        lines.append("# learner: the one the study's trials trained with (its resolved configuration), whatever "
+                     "the env's LEARNER_PRESETS entry later holds")
+    else:
+        lines.append("# learner: not recorded by the study, so the base's learner when the variant runs")
     lines += [f"{k} = {_toml_value(v)}" for k, v in nested.items() if k != "learner"]
     if "learner" in nested:
-        lines.append("learner = { " + ", ".join(f"{k} = {_toml_value(v)}" for k, v in nested["learner"].items()) + " }")
+        lines.append("learner = { " + ", ".join(f"{k} = {_toml_value(v, exact=bool(resolved))}"
+                                               for k, v in nested["learner"].items()) + " }")
     blocks[variant] = "\n".join(lines) + "\n"
     header = ("# Runner variants written by `python -m benchmarks tune` (the best trial of a study); loaded with\n"
               "# configs/algorithms.toml's [variants]. Re-running a study's report rewrites its block.\n")

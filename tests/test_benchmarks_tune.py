@@ -211,6 +211,31 @@ def test_variant_of_the_best_trial_resolves_as_a_runner_variant(tmp_path, fake_a
     assert (tmp_path / "report" / "optimization_history.png").stat().st_size > 0
 
 
+def test_variant_pins_the_learner_the_study_trained_with(tmp_path, fake_adapter, monkeypatch):
+    # the study recorded its resolved learner (hopper's entry at the time); the env's entry changes afterwards:
+    # the written variant still trains the recorded learner, the trial's values over it
+    from benchmarks.config import emos_configs
+    from emos_plugin import learner as L
+
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    study = tune.run_study(url, "s", _objective(tmp_path), _settings(tmp_path), trials=2)
+    # the study's learner under the tiny preset (its flat sizes and epochs), with values a later entry changes
+    then = L.learner_for(ENV, None).replace(num_envs=2, steps_per_iteration=64, num_minibatches=4, update_epochs=1,
+                                            learning_rate=1.234567e-4, gae_lambda=0.9123)
+    study.set_user_attr("tune", {**study.user_attrs["tune"],
+                                 tune.RESOLVED: {"learner": json.loads(json.dumps(then.to_dict()))}})
+    shutil.copy(CONFIG_DIR / "algorithms.toml", tmp_path / "algorithms.toml")
+    tune_report.write_variant(study, "tuned-x", url, "cmd", tmp_path / "tuned.toml")
+    monkeypatch.setitem(L.LEARNER_PRESETS, ENV, {"learning_rate": 1e-3, "gamma": 0.9, "activation": "tanh"})
+    spec = resolve_algo("emos@tuned-x", "tiny", config_dir=tmp_path)
+    learner = emos_configs(spec, ENV)[1]
+    assert learner.learning_rate == 1.234567e-4 and learner.gamma == then.gamma and learner.activation == then.activation
+    assert learner.to_dict() == then.to_dict()  # the study's learner, field for field
+    assert "# learner: the one the study's trials trained with" in (tmp_path / "tuned.toml").read_text()
+    with pytest.raises(ValueError, match=r"cannot write the learner's obs_clip = None as TOML"):
+        tune_report.pinned_learner({**then.to_dict(), "obs_clip": None})
+
+
 # ------------------------------------------------------------------------------------------- bad input
 def _tune_args(tmp_path, url, *extra):
     return ["tune", "--env", ENV, "--trials", "2", "--steps", "1000", "--preset", "tiny", "--storage", url,
