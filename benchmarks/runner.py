@@ -153,8 +153,10 @@ class Evaluator:
                     self.next_time += self.task.eval_every_seconds
         return False
 
-    def evaluate(self, step: int, final: bool = False) -> list[dict]:
-        """Evaluate the adapter's candidates under every protocol; appends (and returns) one row per protocol."""
+    def evaluate(self, step: int, final: bool = False, train_seconds: float | None = None) -> list[dict]:
+        """Evaluate the adapter's candidates under every protocol; appends (and returns) one row per protocol.
+        ``train_seconds``: the training time to record in the rows (default: the clock's now; the final point
+        passes the time training ended, the record's, so that no row reads later than its record)."""
         if step == self.last_step:  # nothing trained since the last point: reuse it, unless the final
             last = [r for r in self.rows if r["global_step"] == step]  # point evaluates other candidates
             if not (final and self.adapter.final_candidates_differ()):
@@ -163,7 +165,7 @@ class Evaluator:
                 return last
             self.rows = [r for r in self.rows if r["global_step"] != step]
         start = time.perf_counter()
-        train_s = self.train_seconds()
+        train_s = self.train_seconds() if train_seconds is None else train_seconds
         env, rows = self.task.env, []
         self.truncation = {}
         for protocol, cand in self.adapter.candidates(final=final).items():
@@ -295,7 +297,7 @@ def run_one(task: RunTask, on_eval: EvalHook | None = None) -> dict:
                            "given: raise its nominal_steps_per_second", task.run_id, train_s, 60.0 * task.minutes,
                            step, total)
         record["ended_before_budget"] = bool(short)
-        final = evaluator.evaluate(step, final=True)
+        final = evaluator.evaluate(step, final=True, train_seconds=train_s)
         if evaluator.truncation:  # the final rows' rollouts (also when they reuse the last intermediate point)
             record["truncation"] = truncation_field(task.env.gamma, adapter.eval_horizon(), evaluator.truncation)
         record.update(status="finished", global_step=step, train_steps=adapter.train_steps(),
