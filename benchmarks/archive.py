@@ -101,4 +101,3 @@ def rule_table(records: list[dict]):
     rows = [e for r in records for e in rule_entries(r)]
     return pd.DataFrame(rows, columns=["run_id", "algo", "variant", "label", "env", "seed", "budget", "protocol",
                                        "rule", *METRICS, "front", "known", "note", "policies"])
-

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 
 from benchmarks.archive import CONDITIONED
 from benchmarks.family import budget_key
@@ -28,7 +29,7 @@ def population_table(rules) -> str:
         pts = pts[np.argsort(pts[:, 0])]
         shown = "; ".join("(" + ", ".join(f"{v:.1f}" for v in p) + ")" for p in pts)
         spread = ", ".join(f"{v:.1f}" for v in (pts.max(axis=0) - pts.min(axis=0))) if len(pts) else ""
-        policies = "unknown" if r["policies"] is None or r["policies"] != r["policies"] else int(r["policies"])
+        policies = "unknown" if pd.isna(r["policies"]) else int(r["policies"])
         lines.append(f"| {r['env']} | {r['budget']} | {r['label']} | {r['protocol']} | {r['seed']} "
                      f"| {policies} | {len(pts)} | {shown} | {spread} |")
     return "\n".join(lines) + "\n"

@@ -63,8 +63,8 @@ def check_resume(ckpt: dict, args: argparse.Namespace, config: dict, allow_chang
     a checkpoint whose members a subclass's own ``make_learner`` built (the command line trains MOPPO members).
     """
     from emos_plugin.learner import learner_for
-    from emos_plugin.persistence import (DEFAULT_LEARNER, check_env_stack, check_learner, comparable_args,
-                                         refuse_or_log_differences, run_differences)
+    from emos_plugin.persistence import (DEFAULT_LEARNER, STRUCTURAL, check_env_stack, check_learner,
+                                         comparable_args, refuse_or_log_differences, run_differences)
 
     try:
         check_learner(ckpt, DEFAULT_LEARNER, "emos train")  # the command line trains EMOS's own (MOPPO) members
@@ -81,13 +81,14 @@ def check_resume(ckpt: dict, args: argparse.Namespace, config: dict, allow_chang
     learner = learner_for(args.env, None, preset=args.preset, num_envs=args.num_envs,
                           steps_per_iteration=args.steps_per_iteration,
                           num_minibatches=getattr(args, "num_minibatches", None))
+    # the learner's structural fields the sizes above do not cover: the network widths
+    shapes = [k.removeprefix("learner.") for k in STRUCTURAL if k.startswith("learner.") and k not in sizes]
     widths = [f"{k} {list(getattr(learner, k))} (checkpoint: {list(saved[f'learner.{k}'])})"
-              for k in ("actor_hidden", "critic_hidden")
-              if f"learner.{k}" in saved and list(saved[f"learner.{k}"]) != list(getattr(learner, k))]
+              for k in shapes if f"learner.{k}" in saved and list(saved[f"learner.{k}"]) != list(getattr(learner, k))]
     if widths:  # the saved networks cannot load into other widths, so --allow-config-change cannot allow this
         raise ValueError(f"--resume: the checkpoint's networks cannot load into --preset {args.preset}'s learner on "
-                         f"{args.env}: {', '.join(widths)}; network widths cannot change, not even with --allow-config-change "
-                         f"(the checkpoint's preset: {ckpt.get('preset', 'unknown')!r})")
+                         f"{args.env}: {', '.join(widths)}; network widths cannot change, not even with "
+                         f"--allow-config-change (the checkpoint's preset: {ckpt.get('preset', 'unknown')!r})")
     init = {"seed": args.seed, "gamma": args.gamma, "warmup_iterations": args.warmup_iterations,
             "evolutionary_iterations": args.evolutionary_iterations}
     init.update({f"learner.{k}": v for k, v in learner.to_dict().items()})

@@ -43,7 +43,7 @@ logger = logging.getLogger(__name__)
 
 Run = Any  # an emos_plugin.emos.EMOS (or a subclass): only load_checkpoint builds one, from the caller's class
 # Constructor arguments (learner fields as learner.NAME) whose change makes a checkpoint unusable for a run.
-_STRUCTURAL = ("env_id", "pop_size", "learner.num_envs", "learner.actor_hidden", "learner.critic_hidden",
+STRUCTURAL = ("env_id", "pop_size", "learner.num_envs", "learner.actor_hidden", "learner.critic_hidden",
                "learner.steps_per_iteration")
 # The payload key naming the class whose make_learner built the members, and the value of EMOS's own (MOPPO members).
 LEARNER_KEY = "make_learner"
@@ -211,14 +211,14 @@ def saved_config(ckpt: dict) -> dict:
 def run_differences(ckpt: dict, init: dict, config: Optional[dict], preset: Optional[str]) -> list[str]:
     """What differs between a checkpoint's run and a run of constructor arguments ``init`` (in the form of
     :func:`comparable_args`: the learner's fields as ``learner.FIELD``; only its keys are
-    compared, beyond the sizes of ``_STRUCTURAL``), EMOS configuration ``config`` and ``preset``.
+    compared, beyond the sizes of ``STRUCTURAL``), EMOS configuration ``config`` and ``preset``.
 
     Returns one ``"NAME CHECKPOINT -> RUN"`` entry per difference (e.g. ``"seed 3 -> 4"``,
     ``"emos_config.member_normalizers False -> True"``); None for ``config``/``preset`` skips them.
     """
     theirs = comparable_args(ckpt["init_args"]) if isinstance(ckpt.get("init_args"), dict) else {}
     out = [f"{k} {theirs.get(k)!r} -> {v!r}" for k, v in init.items()
-           if k not in _STRUCTURAL and k != "device" and theirs.get(k) != v]
+           if k not in STRUCTURAL and k != "device" and theirs.get(k) != v]
     if preset is not None and ckpt.get("preset", "thesis") != preset:
         out.append(f"preset {ckpt.get('preset', 'thesis')!r} -> {preset!r}")
     if config is not None:
@@ -273,7 +273,7 @@ def check_fits(reference: dict, ckpt: dict, allow_changes: bool = False) -> None
     ckpt = {**ckpt, "emos_config": recorded_config(ckpt["emos_config"]),  # fields it predates: what it ran
             LEARNER_KEY: recorded_learner(ckpt)}
     mine, theirs = comparable_args(reference["init_args"]), comparable_args(ckpt["init_args"])
-    bad = [k for k in _STRUCTURAL if mine.get(k) != theirs.get(k)]
+    bad = [k for k in STRUCTURAL if mine.get(k) != theirs.get(k)]
     if bad:
         raise CheckpointError("checkpoint does not fit this EMOS instance: " +
                               ", ".join(f"{k}={theirs.get(k)!r} (run: {mine.get(k)!r})" for k in bad))
