@@ -15,6 +15,7 @@ from benchmarks.config import load_toml
 from benchmarks.crossbudget import check_pairs, cross_budget_section
 from benchmarks.family import budget_key as _budget_key
 from benchmarks.family import build_family, family_section
+from benchmarks.generations import selection_table
 from benchmarks.populations import population_table
 from benchmarks.protocol import igd_to, pareto_front
 from benchmarks.provenance import stack_versions
@@ -401,6 +402,8 @@ def build_report(dirs: str | Path | list, out: str | Path | None = None, thesis_
                   paired_table(rules, budget, family=family, runs=runs), runs_table(ev, runs, budget, rules)]
     populations = population_table(rules)  # "" when no record carries a final population
     parts += [populations] if populations else []
+    selection = selection_table(records)  # "" for records written before the generation log existed
+    parts += [selection] if selection else []
     truncation = truncation_table(records)  # "" for records written before the field existed
     parts += [truncation] if truncation else []
     parts.insert(parts.index(versions_note(records)) + 1, family_section(family))

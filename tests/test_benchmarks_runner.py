@@ -177,3 +177,16 @@ def test_the_final_evaluation_records_the_final_populations_front():
     assert by_rule["final"]["hypervolume"] == pop["hypervolume"] and by_rule["kept"]["hypervolume"] == final["hypervolume"]
     capql = run_one(task("capql"))
     assert all("population" not in e for e in capql["evaluations"])  # its final policy is the whole final row
+
+
+def test_the_record_logs_every_generations_selection():
+    """The record's generation log: one row per generation, each selecting the lowest score it logs (Algorithm 2),
+    and a kept child per generation (the default accepts every child)."""
+    rec = run_one(task("emos", steps=1400))
+    assert rec["status"] == "finished", rec.get("traceback")
+    summary = rec["algo_summary"]
+    log = summary["generation_log"]
+    assert len(log) == summary["generations"] == summary["children"] >= 2
+    assert all(g["selected"] == [int(np.argmin(g["scores"]))] and len(g["replaced"]) == 1 for g in log)
+    assert [g["generation"] for g in log] == list(range(1, len(log) + 1))
+    assert log[-1]["global_step"] <= rec["train_steps"]

@@ -93,9 +93,24 @@ class EMOSAdapter(Adapter):
                 "children_accepted_share": a.children_accepted_share(),
                 "population": ev.tolist(), "population_range": np.ptp(ev, axis=0).tolist(),
                 "archive_size": len(a.archive.evaluations), "timings": dict(a.timings),
+                "generation_log": generation_log(a.history, a.children),
                 "config": {**a.config.to_dict(), "learner": a.learner.to_dict(),
                            "schedule": {"warmup_iterations": int(a.warmup_iterations),
                                         "evolutionary_iterations": int(a.evolutionary_iterations)}}}
+
+
+def generation_log(history: list, children: list) -> list:
+    """One row per generation (Algorithm 2, 3): its env step, the selected slots and every member's score S (the
+    lowest are selected), the policy-gradient iterations each selected member trained, and the slots whose child
+    kept its place (none in the control); taken from EMOS's history and children, as logged."""
+    kept: dict = {}
+    for c in children:
+        if c.get("accepted", True):
+            kept.setdefault(int(c["generation"]), []).append(int(c["slot"]))
+    return [{"generation": int(h["generation"]), "global_step": int(h["global_step"]),
+             "selected": [int(i) for i in h["selected_all"]], "scores": [float(v) for v in h["scores"]],
+             "iterations": int(h["iterations"]), "replaced": kept.get(int(h["generation"]), [])}
+            for h in history if "selected_all" in h]
 
 
 @register("moppo-indep", "MOPPO-indep")
