@@ -31,7 +31,8 @@ def selection_table(records: list[dict]) -> str:
     lines = ["## Selection and replacement", "",
              "Per run, over its generations (warm-up excluded): how often each population slot (0, 1, ...) was "
              "selected for the policy-gradient update (Algorithm 2: the lowest scores S), the most selected slot "
-             "and its share of the generations, how often a child took each slot and kept it (Algorithm 3; none "
+             "and its share of the generations (every slot: each was selected in every generation, as in the "
+             "control), how often a child took each slot and kept it (Algorithm 3; none "
              "in the control), and the MOPPO iterations each selected member trained per generation.", "",
              HEADER, "|" + "---|" * (HEADER.count("|") - 1)]
     order = sorted(runs, key=lambda r: (r["task"]["env"]["env_id"], budget_key(r["task"]["budget_tag"]),
@@ -41,9 +42,10 @@ def selection_table(records: list[dict]) -> str:
         pop = len(log[0]["scores"])
         sel, kept = slot_counts(log, "selected", pop), slot_counts(log, "replaced", pop)
         top = int(np.argmax(sel))
+        most = "every slot: 100%" if sel.min() == len(log) else f"slot {top}: {sel[top] / len(log):.0%}"
         iters = sorted({int(g["iterations"]) for g in log})
         span = str(iters[0]) if len(iters) == 1 else f"{iters[0]}-{iters[-1]}"
         lines.append(f"| {t['env']['env_id']} | {t['budget_tag']} | {t['label']} | {t['seed']} | {len(log)} "
-                     f"| {' / '.join(map(str, sel))} | slot {top}: {sel[top] / len(log):.0%} "
+                     f"| {' / '.join(map(str, sel))} | {most} "
                      f"| {' / '.join(map(str, kept))} | {span} |")
     return "\n".join(lines) + "\n"

@@ -48,3 +48,11 @@ def test_the_section_counts_selections_and_kept_children_per_slot():
     assert row == ["| mo-hopper-2d-v4 | steps1000000 | EMOS | 11 | 4 | 3 / 1 / 0 / 0 | slot 0: 75% | 0 / 0 / 2 / 1 "
                    "| 2-3 |"]
     assert selection_table([{"task": {}, "algo_summary": {"population": []}}]) == ""
+
+
+def test_a_run_that_trains_every_slot_each_generation_has_no_most_selected_slot():
+    log = [{"selected": [0, 1, 2], "replaced": [], "scores": [0, 0, 0], "iterations": 4}] * 2
+    row = [line for line in selection_table([_record(10, log, "MOPPO-indep")]).splitlines()
+           if line.startswith("| mo-hopper-2d-v4")]
+    assert row == ["| mo-hopper-2d-v4 | steps1000000 | MOPPO-indep | 10 | 2 | 2 / 2 / 2 | every slot: 100% "
+                   "| 0 / 0 / 0 | 4 |"]
