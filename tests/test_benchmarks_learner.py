@@ -326,3 +326,16 @@ def test_a_set_learner_field_goes_on_top_of_a_named_learner_variant(monkeypatch)
     from benchmarks.config import emos_configs
 
     assert emos_configs(spec, ENV)[1] == LearnerConfig(scalarization="raw", ent_coef=0.01, num_envs=2)
+
+
+def test_the_committed_hopper_study_variant_trains_what_its_trials_trained():
+    """The laptop study of configs/tuned.toml ran morl-baselines' learner on the per-env stack; its variant
+    names both, so the env's tuned learner entry and the vector default do not change what it trains."""
+    from benchmarks.config import emos_configs
+
+    spec = resolve_algo("emos@tuned-mo-hopper-2d-v4", "laptop")
+    validate_spec(spec)
+    config, learner = emos_configs(spec, ENV)
+    assert learner == emos_configs(resolve_algo("emos@morl-baselines", "laptop"), ENV)[1]  # morl-baselines' values
+    assert learner != emos_configs(resolve_algo("emos", "laptop"), ENV)[1]  # not the env's tuned entry
+    assert config.env_stack == "per-env" and config.pop_size == 4
