@@ -74,9 +74,16 @@ def recorded_learner(ckpt: dict) -> str:
 def check_learner(ckpt: dict, mine: str, loader: Optional[str] = None) -> None:
     """Refuse a checkpoint whose members another ``make_learner`` built than ``mine`` (:func:`learner_source` of the
     loading class ``loader``, default: ``mine``), before any network is built: its networks and learner state do
-    not fit the loading class's. Raises :class:`CheckpointError` naming both and the class to load it with."""
+    not fit the loading class's. Raises :class:`CheckpointError` naming both and the class to load it with.
+
+    A class defined in a script is recorded as ``"__main__:Name"``; it matches the same class name imported from a
+    module (and a script's class matches a recorded module's), since the module name depends only on how it ran."""
     stored = recorded_learner(ckpt)
     if stored == mine:
+        return
+    (s_mod, _, s_name), (m_mod, _, m_name) = stored.partition(":"), mine.partition(":")
+    if "__main__" in (s_mod, m_mod) and s_name == m_name:
+        logger.info("checkpoint's learner %s taken as %s (same class name, one run as a script)", stored, mine)
         return
     name = stored.rpartition(":")[2] or stored
     raise CheckpointError(

@@ -69,6 +69,15 @@ def test_the_payload_names_its_learner(tiny, default):
         P.recorded_learner({"make_learner": 3})
 
 
+def test_a_script_class_matches_its_module_by_name_only():
+    P.check_learner({"make_learner": "__main__:TinyEMOS"}, "tiny_learner:TinyEMOS")  # written by the script itself
+    P.check_learner({"make_learner": "tiny_learner:TinyEMOS"}, "__main__:TinyEMOS")  # loaded by a script
+    for stored, mine in (("__main__:Other", "tiny_learner:TinyEMOS"), ("a:TinyEMOS", "b:TinyEMOS"),
+                         ("__main__:TinyEMOS", P.DEFAULT_LEARNER)):
+        with pytest.raises(P.CheckpointError, match=f"built by {stored}.make_learner, but {mine} builds them"):
+            P.check_learner({"make_learner": stored}, mine)
+
+
 def test_plain_emos_refuses_another_learners_checkpoint_before_building_anything(tiny):
     before = tiny[1].read_bytes()
     Counting.built = 0
