@@ -179,9 +179,13 @@ def run_local(tasks: Sequence[RunTask], store: ResultsStore, workers: int | None
 
 
 def run_ray(tasks: Sequence[RunTask], store: ResultsStore, address: str | None = None,
-            workers: int | None = None, progress: bool = True) -> list[dict]:
+            workers: int | None = None, progress: bool = True, target: Callable = run_one) -> list[dict]:
     """Run ``tasks`` as Ray tasks (1 CPU each) on the cluster at ``address``, or on a local Ray instance,
-    ``workers`` (default: the cluster's CPUs) submitted at a time; a drain stops submitting."""
+    ``workers`` (default: the cluster's CPUs) submitted at a time; a drain stops submitting.
+
+    ``target`` is the function a Ray task runs (``run_one``; tests pass others). The wandb folder of a run
+    whose worker died, and of an earlier attempt killed before it, is removed as the process backend does (on
+    this machine's file system: a remote node's folders stay there)."""
     try:
         import ray
     except ImportError as err:  # pragma: no cover - ray is in the bench/dev extras
@@ -190,7 +194,7 @@ def run_ray(tasks: Sequence[RunTask], store: ResultsStore, address: str | None =
     if started:
         kwargs = {} if address else {"num_cpus": workers or os.cpu_count() or 1}
         init_ray(address, runtime_env={"env_vars": {v: "1" for v in THREAD_VARS}}, **kwargs)
-    remote = ray.remote(num_cpus=1, max_retries=0)(run_one)
+    remote = ray.remote(num_cpus=1, max_retries=0)(target)
     slots = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))  # submitted at a time, so a drain can stop
     queued, refs, records, pending = list(tasks), {}, [], []
     bar = tqdm(total=len(tasks), desc="benchmark grid (ray)", unit="run", disable=not progress)
@@ -199,6 +203,7 @@ def run_ray(tasks: Sequence[RunTask], store: ResultsStore, address: str | None =
             _drained(queued, store)
             while queued and len(pending) < slots:
                 task = queued.pop(0)
+                remove_wandb_leftovers(task)  # of an attempt killed with an earlier runner
                 ref = remote.remote(task)
                 refs[ref] = task
                 pending.append(ref)
@@ -209,6 +214,7 @@ def run_ray(tasks: Sequence[RunTask], store: ResultsStore, address: str | None =
             try:
                 rec = ray.get(done[0])
             except Exception as err:  # the Ray worker died
+                remove_wandb_leftovers(task)  # its wandb folder is incomplete; a rerun makes a new one
                 rec = _stopped(task, "failed", f"worker crashed: {type(err).__name__}: {err}")
             store.save(rec)
             records.append(rec)

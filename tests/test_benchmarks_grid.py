@@ -58,14 +58,35 @@ def test_ray_backend_on_a_local_instance(tmp_path):
     from benchmarks.backends import run_ray
     from benchmarks.cli import build_parser, build_tasks
 
+    from benchmarks.runner import _wandb_marker, run_one
+
     args = build_parser().parse_args(["run", "--algos", "capql", "gpi-ls", "--out", str(tmp_path / "ray"), *TINY])
     tasks = build_tasks(args)
     store = ResultsStore(tmp_path / "ray")
-    records = run_ray(tasks, store, workers=2, progress=False)
-    assert sorted(r["status"] for r in records) == ["finished", "finished"]
-    assert all(r["pid"] != os.getpid() for r in records)  # ran in Ray worker processes
-    assert all(r["niceness"] == os.nice(0) for r in records)  # at the runner's priority, not Ray's +15
+
+    def leave_wandb_folder(task, name):  # what start_wandb leaves of a run that is killed
+        folder = tmp_path / "ray" / name
+        folder.mkdir(parents=True)
+        _wandb_marker(task).write_text(str(folder))
+        return folder
+
+    earlier = leave_wandb_folder(tasks[0], "killed-earlier")
+
+    def run_or_die(task):  # GPI-LS's worker dies after its wandb folder exists
+        if task.algo.algo == "gpi-ls":
+            leave_wandb_folder(task, "dies-now")
+            os._exit(3)
+        return run_one(task)
+
+    records = run_ray(tasks, store, workers=2, progress=False, target=run_or_die)
+    status = {r["task"]["algo"]["algo"]: r for r in records}
+    assert status["capql"]["status"] == "finished"
+    assert status["gpi-ls"]["status"] == "failed" and "worker crashed" in status["gpi-ls"]["error"]
+    assert status["capql"]["pid"] != os.getpid()  # ran in a Ray worker process
+    assert status["capql"]["niceness"] == os.nice(0)  # at the runner's priority, not Ray's +15
     assert set(_records(tmp_path / "ray")) == {t.run_id for t in tasks}
+    assert not earlier.exists() and not (tmp_path / "ray" / "dies-now").exists()  # both incomplete folders removed
+    assert not any(_wandb_marker(t).exists() for t in tasks)
 
 
 def test_atomic_write_leaves_no_partial_file(tmp_path):
