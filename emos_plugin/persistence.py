@@ -85,7 +85,7 @@ def check_learner(ckpt: dict, mine: str, loader: Optional[str] = None) -> None:
     if "__main__" in (s_mod, m_mod) and s_name == m_name:
         logger.info("checkpoint's learner %s taken as %s (same class name, one run as a script)", stored, mine)
         return
-    name = stored.rpartition(":")[2] or stored
+    name = s_name or stored
     raise CheckpointError(
         f"the checkpoint's members were built by {stored}.make_learner, but {loader or mine} builds them with "
         f"{mine}.make_learner (other networks and learner state); not loaded: load it with the class that wrote it "
