@@ -185,7 +185,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     out = build_report(dirs, args.out or default_out(exp, "report"), args.thesis_curves, args.igd_reference,
                        args.headline or (exp.headline if exp else None), exp.name if exp else None,
                        exp.emos if exp else None, exp.control if exp else None,
-                       exp.cross_budget if exp else ())
+                       exp.cross_budget if exp else (), exp.focus if exp else ("emos",))
     logger.info("report written to %s", out)
     return 0
 

@@ -9,7 +9,9 @@ of the default EMOS configuration of those runs and of its control, when not ``E
 ``cross_budget`` (pairs of runs at two different budgets the report compares per seed, :mod:`benchmarks.crossbudget`:
 a list of ``[A label, A budget, B label, B budget]``, e.g. ``["MORL/D", "steps200000", "EMOS", "steps1000000"]``
 for the hypervolume ratio MORL/D at 200k steps / EMOS at 1M steps; budgets as the records tag them,
-``steps<N>`` or ``min<N>``, the two different).
+``steps<N>`` or ``min<N>``, the two different) and ``focus`` (the algorithms, ``--algos`` names, whose labels are
+side A of the report's paired table; default ``["emos"]``, e.g. ``["emos", "moppo-indep"]`` to pair two
+controls with each other too).
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 MANIFEST = Path(__file__).resolve().parent / "experiments.toml"
-KEYS = {"description", "folders", "report", "ablation", "figures", "headline", "emos", "control", "cross_budget"}
+KEYS = {"description", "folders", "report", "ablation", "figures", "headline", "emos", "control", "cross_budget", "focus"}
 BUDGET = re.compile(r"(steps|min)[0-9]+(\.[0-9]+)?")  # a record's budget tag, as benchmarks.family orders them
 CrossPair = tuple[str, str, str, str]  # (A label, A budget, B label, B budget)
 
@@ -40,6 +42,7 @@ class Experiment:
     emos: str | None = None
     control: str | None = None
     cross_budget: tuple[CrossPair, ...] = ()
+    focus: tuple[str, ...] = ("emos",)
 
     def paths(self) -> list[Path]:
         """The record folders: as written when run from the repository root, else under it."""
@@ -82,6 +85,21 @@ def parse_cross_budget(value, where: str) -> tuple[CrossPair, ...]:
     return tuple(pairs)
 
 
+def parse_focus(value, where: str) -> tuple[str, ...]:
+    """The ``focus`` algorithms of one experiment, validated against the registered ``--algos`` names:
+    ``ValueError`` naming ``where``, the field and the allowed values."""
+    from benchmarks.registry import algorithm_names
+
+    names = algorithm_names()
+    if not (isinstance(value, list) and value and all(isinstance(x, str) for x in value)):
+        raise ValueError(f"{where}: focus must be a non-empty list of algorithm names (e.g. [\"emos\", "
+                         f"\"moppo-indep\"]); allowed names: {', '.join(names)}")
+    bad = [x for x in value if x not in names]
+    if bad:
+        raise ValueError(f"{where}: focus names unknown algorithm(s) {bad}; allowed names: {', '.join(names)}")
+    return tuple(dict.fromkeys(value))
+
+
 def load_manifest(path: str | Path | None = None) -> dict[str, Experiment]:
     """Every experiment of the manifest, by name; ``ValueError`` naming the entry and key on a bad one."""
     path = Path(path) if path is not None else MANIFEST
@@ -97,7 +115,8 @@ def load_manifest(path: str | Path | None = None) -> dict[str, Experiment]:
         out[name] = Experiment(name, entry.get("description", ""), tuple(folders), entry.get("report"),
                                entry.get("ablation"), entry.get("figures"), entry.get("headline"), entry.get("emos"),
                                entry.get("control"),
-                               parse_cross_budget(entry.get("cross_budget", []), f"{path}: experiment {name}"))
+                               parse_cross_budget(entry.get("cross_budget", []), f"{path}: experiment {name}"),
+                               parse_focus(entry.get("focus", ["emos"]), f"{path}: experiment {name}"))
     return out
 
 

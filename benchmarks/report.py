@@ -355,7 +355,7 @@ def plot_best_fronts(ev, env: str, budget: str, path: Path, colors: dict | None 
 def build_report(dirs: str | Path | list, out: str | Path | None = None, thesis_dir: str | Path | None = None,
                  igd_reference: str | Path | None = None, headline: str | None = None,
                  experiment: str | None = None, emos: str | None = None, control: str | None = None,
-                 cross_budget: tuple | list = ()) -> Path:
+                 cross_budget: tuple | list = (), focus: tuple[str, ...] = ("emos",)) -> Path:
     """Write ``report.md``, ``curves_*.png``, ``front_*.png``, ``evaluations_igd.csv`` and the IGD reference
     fronts ``igd_reference.json`` of one or several results folders (see :func:`_load`) into ``out``.
 
@@ -364,7 +364,8 @@ def build_report(dirs: str | Path | list, out: str | Path | None = None, thesis_
     ``experiment``: the manifest name the folders came from (named in the report); ``emos`` / ``control``: the
     labels of the default EMOS configuration of these runs and of its control (default ``EMOS`` / ``MOPPO-indep``);
     ``cross_budget``: pairs (A, A budget, B, B budget) compared per seed across budgets (:mod:`benchmarks.crossbudget`;
-    ``ValueError`` before anything is written when a side has no runs)."""
+    ``ValueError`` before anything is written when a side has no runs); ``focus``: the algorithms (``--algos``
+    names) whose labels are side A of the paired table (:func:`benchmarks.tables.paired_table`)."""
     dirs = [Path(d) for d in ([dirs] if isinstance(dirs, (str, Path)) else dirs)]
     for d in dirs:
         if not (d / "runs").is_dir():
@@ -399,7 +400,7 @@ def build_report(dirs: str | Path | list, out: str | Path | None = None, thesis_
             f = plot_best_fronts(ev, env, budget, out / f"front_{tag}.png", colors)
             parts += [f"### {env}, {budget}", "", f"![curves]({c.name})", "", f"![fronts]({f.name})", ""]
         parts += [candidates_note(ev, budget), summary_table(rules, runs, budget),
-                  paired_table(rules, budget, family=family, runs=runs), runs_table(ev, runs, budget, rules)]
+                  paired_table(rules, budget, tuple(focus), family=family, runs=runs), runs_table(ev, runs, budget, rules)]
     populations = population_table(rules)  # "" when no record carries a final population
     parts += [populations] if populations else []
     selection = selection_table(records)  # "" for records written before the generation log existed

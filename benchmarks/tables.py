@@ -144,10 +144,11 @@ def _p(x: float) -> str:
 def paired_table(rules, budget: str, focus_algos: tuple = ("emos",), family: Family | None = None,
                  runs=None) -> str:
     """Per-seed paired comparisons (same env, same seed) of every focus algorithm (label of an ``algo`` in
-    ``focus_algos``) against every other algorithm on the benchmark's protocol (raw-obs rows excluded), under
-    both archive rules; rows of ``family`` (the primary comparisons) carry their Holm-corrected verdict, every
-    other row is exploratory. With ``runs`` (the run table) a pair whose mean training steps differ by more
-    than :data:`EQUAL_BUDGET_TOLERANCE` has its verdict flagged as an unequal-budget comparison."""
+    ``focus_algos``; a later one's labels are not paired again with an earlier one's) against every other
+    algorithm on the benchmark's protocol (raw-obs rows excluded), under both archive rules; rows of ``family``
+    (the primary comparisons) carry their Holm-corrected verdict, every other row is exploratory. With ``runs``
+    (the run table) a pair whose mean training steps differ by more than :data:`EQUAL_BUDGET_TOLERANCE` has its
+    verdict flagged as an unequal-budget comparison."""
     g = _rules_at(rules, budget)
     g = g[g["protocol"] != NO_POPULATION]
     family = family if family is not None else build_family(rules)
@@ -163,10 +164,12 @@ def paired_table(rules, budget: str, focus_algos: tuple = ("emos",), family: Fam
              "p | family |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for env, ge in g.groupby("env"):
         labels = sorted(ge["label"].unique())
-        focus = [lab for lab in labels if set(ge[ge["label"] == lab]["algo"]) & set(focus_algos)]
+        rank = {lab: min((i for i, x in enumerate(focus_algos) if x in set(ge[ge["label"] == lab]["algo"])),
+                         default=len(focus_algos)) for lab in labels}  # the label's place in focus_algos
+        focus = [lab for lab in labels if rank[lab] < len(focus_algos)]
         for rule in RULES:
-            for a in focus:
-                for b in [lab for lab in labels if lab != a]:
+            for a in focus:  # a later focus algorithm's labels skip the pairs an earlier one's already show
+                for b in [lab for lab in labels if lab != a and not rank[lab] < rank[a]]:
                     flag = ""
                     if runs is not None:
                         sa, sb = (mean_train_steps(runs, ge[ge["label"] == lab]["run_id"]) for lab in (a, b))
