@@ -31,7 +31,7 @@ def test_a_quoted_report_is_what_its_command_writes_now(name, tmp_path):
     exp = MANIFEST[name]
     if exp.report:
         out = build_report(exp.paths(), tmp_path / "report", None, None, exp.headline, exp.name, exp.emos,
-                           exp.control, exp.cross_budget)
+                           exp.control, exp.cross_budget, exp.focus)
         assert (out / "report.md").read_text() == (ROOT / exp.report / "report.md").read_text()
     if exp.ablation:
         page = tmp_path / "ablation.md"
