@@ -23,7 +23,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 MANIFEST = Path(__file__).resolve().parent / "experiments.toml"
-KEYS = {"description", "folders", "report", "ablation", "figures", "headline", "emos", "control", "cross_budget", "focus"}
+KEYS = {"description", "folders", "report", "ablation", "figures", "headline", "emos", "control", "cross_budget",
+        "focus"}
 BUDGET = re.compile(r"(steps|min)[0-9]+(\.[0-9]+)?")  # a record's budget tag, as benchmarks.family orders them
 CrossPair = tuple[str, str, str, str]  # (A label, A budget, B label, B budget)
 

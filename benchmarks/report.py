@@ -400,7 +400,8 @@ def build_report(dirs: str | Path | list, out: str | Path | None = None, thesis_
             f = plot_best_fronts(ev, env, budget, out / f"front_{tag}.png", colors)
             parts += [f"### {env}, {budget}", "", f"![curves]({c.name})", "", f"![fronts]({f.name})", ""]
         parts += [candidates_note(ev, budget), summary_table(rules, runs, budget),
-                  paired_table(rules, budget, tuple(focus), family=family, runs=runs), runs_table(ev, runs, budget, rules)]
+                  paired_table(rules, budget, tuple(focus), family=family, runs=runs),
+                  runs_table(ev, runs, budget, rules)]
     populations = population_table(rules)  # "" when no record carries a final population
     parts += [populations] if populations else []
     selection = selection_table(records)  # "" for records written before the generation log existed

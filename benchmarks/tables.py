@@ -164,12 +164,14 @@ def paired_table(rules, budget: str, focus_algos: tuple = ("emos",), family: Fam
              "p | family |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for env, ge in g.groupby("env"):
         labels = sorted(ge["label"].unique())
-        rank = {lab: min((i for i, x in enumerate(focus_algos) if x in set(ge[ge["label"] == lab]["algo"])),
-                         default=len(focus_algos)) for lab in labels}  # the label's place in focus_algos
+        algos = ge.groupby("label")["algo"].agg(set)
+        # the label's place in focus_algos (len(focus_algos): not a focus label)
+        rank = {lab: next((i for i, x in enumerate(focus_algos) if x in algos[lab]), len(focus_algos))
+                for lab in labels}
         focus = [lab for lab in labels if rank[lab] < len(focus_algos)]
         for rule in RULES:
             for a in focus:  # a later focus algorithm's labels skip the pairs an earlier one's already show
-                for b in [lab for lab in labels if lab != a and not rank[lab] < rank[a]]:
+                for b in [lab for lab in labels if lab != a and rank[lab] >= rank[a]]:
                     flag = ""
                     if runs is not None:
                         sa, sb = (mean_train_steps(runs, ge[ge["label"] == lab]["run_id"]) for lab in (a, b))
