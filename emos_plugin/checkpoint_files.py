@@ -48,7 +48,8 @@ SEAL_KEY = "seal"
 SEAL_VERSION = 1  # schema of the seal (digest) around the payload; the payload's own is FORMAT_VERSION
 # Entries not compared with the reference structure: informational, or filled with defaults by torch.
 # init_args is checked by persistence.check_fits (sizes) and the constructor (values); older files hold PGMORL's arguments.
-_UNCHECKED = ("versions", "timings", "members[*].optimizer.param_groups", "init_args.*")
+# Settings are compared by value (persistence.run_differences), not by kind here: eval_horizon is None or a number.
+_UNCHECKED = ("versions", "timings", "members[*].optimizer.param_groups", "init_args.*", "emos_config.eval_horizon")
 
 
 class CheckpointError(ValueError):

@@ -164,15 +164,16 @@ class EMOSConfig:
             with none creates no child.
         child_finetune_iterations: MOPPO iterations (each num_envs x steps_per_iteration env steps,
             counted in the budget) of each child on its weight before it is evaluated, >= 0.
-        finetune_updates_statistics: True (default) lets the children's fine-tune update the shared
-            observation and reward normalizer moments, so every member is re-evaluated after it; False
-            freezes those moments during the fine-tune (``update_running_mean`` off, the moments as
-            before it), so the other members' evaluations stay valid and only the children are
-            re-evaluated (fewer evaluation env steps). No effect with ``member_normalizers=True``
+        finetune_updates_statistics: False (default) freezes the shared observation and reward
+            normalizer moments during the children's fine-tune (``update_running_mean`` off, the moments
+            as before it), so the other members' evaluations stay valid and only the children are
+            re-evaluated (fewer evaluation env steps); True lets the fine-tune update them, so every
+            member is re-evaluated after it (preset "thesis"). No effect with ``member_normalizers=True``
             (each child's fine-tune moves only its own moments) nor without a fine-tune.
         evolution: run the evolutionary step (default); False trains and evaluates only (the
             independent-MOPPO control, ``PRESETS["independent"]``).
-        num_eval_episodes: evaluation episodes per policy and evaluation (>= 1).
+        num_eval_episodes: evaluation episodes per policy and evaluation (>= 1; default 3, preset
+            "thesis" 5).
         budget_counts_evaluations: False (default, as PGMORL and the thesis) charges only training
             env steps to ``total_timesteps``; True charges the evaluation env steps too: the schedules
             (exploration and novelty weights) and the stop use training + evaluation steps, so a run
@@ -180,11 +181,12 @@ class EMOSConfig:
         deterministic_eval: evaluate with the mean action (True) or a sampled action (False; member i's
             actions come from a generator of (evaluation seed, i), so its returns do not depend on the
             other members evaluated with it nor on how they are split over workers).
-        eval_horizon: None (default) runs EMOS's own evaluation episodes to their end; an integer
-            >= 1 ends each after that many env steps (fewer evaluation steps; the discounted return
-            then misses at most gamma^H r_max / (1 - gamma) per objective, r_max the largest reward
-            magnitude: ``emos_plugin.evaluation.truncation_horizon``). Final benchmark evaluations
-            stay full length.
+        eval_horizon: env steps after which each of EMOS's own evaluation episodes ends (>= 1; default
+            700), or None to run them to their end (preset "thesis"). The discounted return then misses
+            at most gamma^H r_max / (1 - gamma) per objective, r_max the largest reward magnitude
+            (``emos_plugin.evaluation.truncation_horizon``; 0.09% at gamma 0.99 and H = 700); on trained
+            populations the measured error at 700 is at most 0.201% (docs/throughput.md). Final
+            benchmark evaluations stay full length.
         env_stack: the members' training env stack: "vector" (default; ``emos_plugin.vecenv.make_vector_env``:
             one vector-level normalization updated on the whole batch, moments pooled over sub-envs) or
             "per-env" (MOPPO's wrappers on every sub-env, moments per sub-env, as PGMORL; preset "thesis",
@@ -218,14 +220,14 @@ class EMOSConfig:
     crossover_mode: str = "related"
     child_weight: str = "gap"
     child_finetune_iterations: int = 1
-    finetune_updates_statistics: bool = True
+    finetune_updates_statistics: bool = False
     child_acceptance: str = "always"
     replacement: str = "weakest"
     evolution: bool = True
-    num_eval_episodes: int = 5
+    num_eval_episodes: int = 3
     budget_counts_evaluations: bool = False
     deterministic_eval: bool = True
-    eval_horizon: Optional[int] = None
+    eval_horizon: Optional[int] = 700
     env_stack: str = DEFAULT_ENV_STACK
 
     def __post_init__(self) -> None:
@@ -283,15 +285,17 @@ def recorded_config(stored: dict[str, Any]) -> dict[str, Any]:
 # random update weights, crossover of any parents, children on the replaced member's weight, no
 # fine-tune, the child replaces the argmin of the fitness over P outside the parents as Algorithm 3
 # writes it, even a member just updated), with the thesis code's bugs fixed (offspring are inserted,
-# evaluation uses the training statistics), on MOPPO's per-env stack as PGMORL builds it.
-# "independent" is the scientific control: the default's training (shared normalizers, fresh starts,
-# own weights, the default's env stack) of every member in turn, without selection or evolution.
+# evaluation uses the training statistics), on MOPPO's per-env stack as PGMORL builds it, each member
+# evaluated on 5 full-length episodes after every update. "independent" is the scientific control: the
+# default's training (shared normalizers, fresh starts, own weights, the default's env stack) and
+# evaluations of every member in turn, without selection or evolution.
 PRESETS: dict[str, dict[str, Any]] = {
     "default": {},
     "thesis": {"regret_reference": "ref_point", "selection_scale": "raw", "weight_strategy": "random",
                "member_normalizers": False, "fresh_starts": False, "crossover_mode": "any",
                "child_weight": "slot", "child_finetune_iterations": 0, "protect_updated": False,
-               "env_stack": "per-env"},
+               "env_stack": "per-env", "num_eval_episodes": 5, "eval_horizon": None,
+               "finetune_updates_statistics": True},
     "independent": {"evolution": False, "weight_strategy": "keep", "child_finetune_iterations": 0,
                     "num_updates": "pop_size"},
 }

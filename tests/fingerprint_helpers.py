@@ -41,11 +41,15 @@ def run_fingerprint(preset: str = "default", **overrides) -> dict:
     return {"parameters": params.hexdigest(), "evaluations": evals.hexdigest()}
 
 
+FULL_EVALUATIONS = {"finetune_updates_statistics": True, "eval_horizon": None}
 FINGERPRINT_RUNS = {"default": ("default", {}), "independent": ("independent", {}),
                     "default-process-2workers": ("default", {"member_normalizers": True, "workers": 2,
                                                              "backend": "process"}),
-                    # the former default (per-env stack): the same numbers as the default's before the switch
-                    "default-per-env": ("default", {"env_stack": "per-env"})}
+                    # the default of before the lean evaluations (fine-tunes that move the shared statistics, every
+                    # member re-evaluated after them, full-length episodes): the default's numbers before that switch
+                    "default-full-evaluations": ("default", FULL_EVALUATIONS),
+                    # the default of before the vector stack: the same numbers as the default's before that switch
+                    "default-per-env": ("default", {"env_stack": "per-env", **FULL_EVALUATIONS})}
 
 if __name__ == "__main__":  # `python tests/fingerprint_helpers.py > tests/fingerprints.json` retakes them
     import json

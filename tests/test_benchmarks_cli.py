@@ -54,15 +54,32 @@ def test_resolution_order_defaults_preset_variant_override():
 def test_the_lean_evaluation_variants_reach_emos_on_the_m1_schedule(variant, charged):
     from emos_plugin import EMOS
 
-    spec, m1 = resolve_algo(f"emos@{variant}", "m1"), resolve_algo("emos", "m1")
+    # against the former default's evaluations (emos@full-eval, 5 full-length episodes), as the variant was defined
+    spec, full = resolve_algo(f"emos@{variant}", "m1"), resolve_algo("emos@full-eval", "m1")
     assert spec.label == f"EMOS[{variant}]"
     lean = EMOS("mo-halfcheetah-v4", seed=0, log=False, progress_bar=False, **spec.params).config.to_dict()
-    default = EMOS("mo-halfcheetah-v4", seed=0, log=False, progress_bar=False, **m1.params).config.to_dict()
-    changed = {k: v for k, v in lean.items() if default[k] != v}
+    former = EMOS("mo-halfcheetah-v4", seed=0, log=False, progress_bar=False, **full.params).config.to_dict()
+    changed = {k: v for k, v in lean.items() if former[k] != v}
     assert changed == {"finetune_updates_statistics": False, "eval_horizon": 600,
                        **({"budget_counts_evaluations": True} if charged else {})}
     with pytest.raises(ValueError, match="variant 'lean-eval' is defined for another base algorithm than 'pgmorl'"):
         resolve_algo("pgmorl@lean-eval")
+
+
+def test_the_default_evaluates_as_the_candidate_variant_and_full_eval_as_the_former_default():
+    from emos_plugin import EMOS
+    from emos_plugin.config import EMOSConfig
+
+    def config(name):
+        return EMOS("mo-halfcheetah-v4", seed=0, log=False, progress_bar=False,
+                    **resolve_algo(name, "m1").params).config.to_dict()
+
+    assert config("emos") == config("emos@lean-eval-3ep-h700")
+    default, former = config("emos"), config("emos@full-eval")
+    assert {k: (former[k], v) for k, v in default.items() if former[k] != v} == {
+        "finetune_updates_statistics": (True, False), "eval_horizon": (1000, 700), "num_eval_episodes": (5, 3)}
+    assert (EMOSConfig.finetune_updates_statistics, EMOSConfig.eval_horizon, EMOSConfig.num_eval_episodes) == \
+        (False, 700, 3)
 
 
 def test_env_protocol_presets():

@@ -422,7 +422,7 @@ def test_a_study_resumed_with_unchanged_code_keeps_its_resolved_configuration(tm
     url = f"sqlite:///{tmp_path / 's.db'}"
     assert main(_resume_args(tmp_path, url, 2)) == 0
     stored = optuna.load_study(study_name=_STUDY, storage=url).user_attrs["tune"]["resolved"]
-    assert stored["emos"]["env_stack"] == "vector" and stored["emos"]["eval_horizon"] is None
+    assert stored["emos"]["env_stack"] == "vector" and stored["emos"]["eval_horizon"] == 700
     assert (stored["learner"]["num_envs"], stored["learner"]["steps_per_iteration"]) == (2, 64)  # preset tiny
     from emos_plugin.learner import learner_for
 

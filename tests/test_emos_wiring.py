@@ -343,7 +343,8 @@ def test_learning_rate_anneals_over_the_runs_iterations():
 def test_archived_policy_eval_mo_agrees_with_archive_on_halfcheetah():
     from morl_baselines.common.evaluation import eval_mo
 
-    agent = _agent("mo-halfcheetah-v4", seed=12, num_eval_episodes=1)  # eval_mo acts on one observation at a time
+    # eval_mo acts on one observation at a time and runs the episode to its end (eval_horizon None)
+    agent = _agent("mo-halfcheetah-v4", seed=12, num_eval_episodes=1, eval_horizon=None)
     with torch.no_grad():  # push the mean actions far outside [-1, 1]: the energy objective sees the clip
         agent.agents[0].networks.actor_mean[-1].weight.mul_(1000.0)
     agent.total_timesteps = 10**6
@@ -372,7 +373,9 @@ class _FixedSeedReset(gym.Wrapper):
 def test_presets():
     thesis = _agent(preset="thesis")
     for k, v in PRESETS["thesis"].items():
-        assert getattr(thesis.config, k) == v
+        assert getattr(thesis.config, k) == SMALL.get(k, v)  # the small agent's own evaluation episodes win
+    former = EMOSConfig(**PRESETS["thesis"])  # the evaluations of the default before the lean ones
+    assert (former.num_eval_episodes, former.eval_horizon, former.finetune_updates_statistics) == (5, None, True)
     # shared normalizers by default (docs/ablation.md), as in the thesis; fresh starts are the default's own
     assert not EMOSConfig().member_normalizers and not thesis.config.member_normalizers
     assert EMOSConfig().fresh_starts and not thesis.config.fresh_starts
@@ -566,7 +569,8 @@ def test_hv_acceptance_restores_the_member_a_worse_child_replaced():
 
 
 def test_hv_acceptance_with_shared_statistics_re_evaluates_the_restored_member():
-    agent = _warmed(seed=20, child_acceptance="hypervolume")  # shared normalizers (the default)
+    # shared normalizers (the default), with a fine-tune that moves them
+    agent = _warmed(seed=20, child_acceptance="hypervolume", finetune_updates_statistics=True)
     state, _, extra = _phase_with_hand_fitness(agent, np.array([1e4, 1e4]))
     assert agent.children[-1]["accepted"] is False and extra["replaced"] == 3
     restored = torch.nn.utils.parameters_to_vector(agent.agents[3].networks.parameters())

@@ -61,8 +61,11 @@ def test_a_non_bool_is_refused_naming_the_field(value):
         EMOSConfig(finetune_updates_statistics=value)
 
 
-def test_the_default_keeps_the_fine_tune_updating_the_statistics():
-    assert EMOSConfig().finetune_updates_statistics is True
+def test_the_default_freezes_the_statistics_through_the_fine_tune_and_the_thesis_preset_does_not():
+    from emos_plugin.config import PRESETS
+
+    assert EMOSConfig().finetune_updates_statistics is False
+    assert EMOSConfig(**PRESETS["thesis"]).finetune_updates_statistics is True
 
 
 # ------------------------------------------------------------------------------------------------ the env layer
@@ -110,10 +113,10 @@ def test_the_fine_tune_leaves_the_shared_moments_as_they_were(stack):
     assert all(w.update_running_mean is True for w in normalizer_wrappers(agent.env))
     assert _same_state(NormalizerState.capture(agent.env), before)
     assert all(_same_state(n, before) for n in agent.normalizers)  # the members' views of the shared statistics
-    default = _warmed(seed=21, env_stack=stack)  # the default's fine-tune moves them
-    before = NormalizerState.capture(default.env)
-    default._evolution_phase(np.array([0]), default.num_envs * default.steps_per_iteration)
-    assert not _same_state(NormalizerState.capture(default.env), before)
+    moving = _warmed(seed=21, env_stack=stack, finetune_updates_statistics=True)  # the option on: the fine-tune moves them
+    before = NormalizerState.capture(moving.env)
+    moving._evolution_phase(np.array([0]), moving.num_envs * moving.steps_per_iteration)
+    assert not _same_state(NormalizerState.capture(moving.env), before)
 
 
 @pytest.mark.parametrize("stack", STACKS)

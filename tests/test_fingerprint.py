@@ -2,8 +2,9 @@
 
 tests/fingerprints.json holds the sha256 of the run of tests/fingerprint_helpers.py (morl-baselines' learner,
 whatever the env's LEARNER_PRESETS entry holds; default preset, the
-independent control, the default with member normalizers on two worker processes, and the default on the per-env
-stack, the default before the vector stack); a change of the training path that alters either must update it and say why.
+independent control, the default with member normalizers on two worker processes, the default with full
+evaluations, the default before the lean evaluations, and that on the per-env stack, the default before the vector
+stack); a change of the training path that alters either must update it and say why.
 """
 
 import json
@@ -11,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from fingerprint_helpers import run_fingerprint
+from fingerprint_helpers import FULL_EVALUATIONS, run_fingerprint
 
 EXPECTED = json.loads((Path(__file__).parent / "fingerprints.json").read_text())
 
@@ -31,9 +32,18 @@ def test_worker_processes_match_their_fingerprint():
 
 @pytest.mark.slow
 def test_the_former_default_stack_matches_its_fingerprint():
-    # env_stack="per-env" is the default of before the vector stack: its run is the one the default's hashes pinned then
-    assert run_fingerprint("default", env_stack="per-env") == EXPECTED["default-per-env"]
+    # env_stack="per-env" with full evaluations is the default of before the vector stack: its run is the one the
+    # default's hashes pinned then
+    assert run_fingerprint("default", env_stack="per-env", **FULL_EVALUATIONS) == EXPECTED["default-per-env"]
     assert EXPECTED["default-per-env"] != EXPECTED["default"]
+
+
+@pytest.mark.slow
+def test_the_former_default_evaluations_match_their_fingerprint():
+    # fine-tunes that move the shared statistics and full-length episodes are the default of before the lean
+    # evaluations: the run the default's hashes pinned then; the frozen fine-tune changes the members and evaluations
+    assert run_fingerprint("default", **FULL_EVALUATIONS) == EXPECTED["default-full-evaluations"]
+    assert EXPECTED["default-full-evaluations"]["parameters"] != EXPECTED["default"]["parameters"]
 
 
 @pytest.mark.slow

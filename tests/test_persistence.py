@@ -166,8 +166,16 @@ def test_resuming_it_on_another_stack_is_refused_naming_the_setting(unrecorded_s
                                                     r"env_stack='per-env' \(emos train --env-stack per-env\)"):
             default.train(budget(default, 1), ref_point=REF, resume=unrecorded_stack, resume_changes=allowed)
     assert default.global_step == 0
-    same = EMOS("mo-hopper-2d-v4", **{**KW, "env_stack": "per-env"})
+    same = EMOS("mo-hopper-2d-v4", **{**KW, "env_stack": "per-env", "eval_horizon": None})
     P.check_fits(same.state_dict(), P.read_checkpoint(unrecorded_stack))  # its own stack and settings: no change
+
+
+def test_resuming_it_with_the_default_horizon_is_refused_naming_eval_horizon(unrecorded_stack):
+    # read as full-length evaluations (None), it differs from today's default of 700 in value, not in kind
+    horizon = EMOS("mo-hopper-2d-v4", **{**KW, "env_stack": "per-env"})
+    with pytest.raises(P.CheckpointError, match=r"eval_horizon"):
+        P.check_fits(horizon.state_dict(), P.read_checkpoint(unrecorded_stack))
+    P.check_fits(horizon.state_dict(), P.read_checkpoint(unrecorded_stack), allow_changes=True)
 
 
 class Crash(Exception):
@@ -228,18 +236,18 @@ def test_checkpoints_are_written_and_checked_from_payloads_alone(tmp_path, train
 def test_a_checkpoint_without_finetune_updates_statistics_loads_and_resumes_as_true(tmp_path, saved):
     # files written before the field existed ran with the fine-tune updating the statistics (True)
     ckpt = P.read_checkpoint(saved)
-    assert ckpt["emos_config"]["finetune_updates_statistics"] is True
+    assert ckpt["emos_config"]["finetune_updates_statistics"] is False  # today's default
     del ckpt["emos_config"]["finetune_updates_statistics"]
     older = P.save_checkpoint(ckpt, tmp_path / "older.pt")
     loaded = EMOS.load(older)
     assert loaded.config.finetune_updates_statistics is True
     assert loaded.global_step > 0 and np.array_equal(loaded.evaluations, P._np(ckpt["evaluations"]))
     assert P.run_differences(P.read_checkpoint(older), {}, loaded.config.to_dict(), loaded.preset) == []
-    # resuming it: the default run fits; a run with the option off is a different run, refused naming the field
-    lean = EMOS("mo-hopper-2d-v4", **{**KW, "finetune_updates_statistics": False})
+    # resuming it: a run with the option on fits; today's default (off) is a different run, refused naming the field
+    lean = EMOS("mo-hopper-2d-v4", **KW)
     with pytest.raises(P.CheckpointError, match=r"emos_config\.finetune_updates_statistics True -> False"):
         lean.train(budget(lean, 3), ref_point=REF, resume=older)
     assert lean.global_step == 0
-    same = EMOS("mo-hopper-2d-v4", **KW)
+    same = EMOS("mo-hopper-2d-v4", **{**KW, "finetune_updates_statistics": True})
     same.load_state_dict(P.read_checkpoint(older))  # the structure and settings checks of a resume
     assert same.global_step == loaded.global_step and same.config.finetune_updates_statistics is True
