@@ -66,7 +66,7 @@ def test_the_lean_evaluation_variants_reach_emos_on_the_m1_schedule(variant, cha
         resolve_algo("pgmorl@lean-eval")
 
 
-def test_the_default_evaluates_as_the_candidate_variant_and_full_eval_as_the_former_default():
+def test_the_default_evaluates_as_lean_eval_3ep_h700_and_full_eval_as_the_former_default():
     from emos_plugin import EMOS
     from emos_plugin.config import EMOSConfig
 

@@ -2,9 +2,9 @@
 
 tests/fingerprints.json holds the sha256 of the run of tests/fingerprint_helpers.py (morl-baselines' learner,
 whatever the env's LEARNER_PRESETS entry holds; default preset, the
-independent control, the default with member normalizers on two worker processes, the default with full
-evaluations, the default before the lean evaluations, and that on the per-env stack, the default before the vector
-stack); a change of the training path that alters either must update it and say why.
+independent control, the default with member normalizers on two worker processes, the default with full-length
+evaluations (the default before the lean evaluations), and that on the per-env stack (the default before the
+vector stack)); a change of the training path that alters either must update it and say why.
 """
 
 import json
