@@ -250,6 +250,25 @@ def curves_title(env: str, budget: str, thesis: bool, other: bool, dots: bool) -
     return "; ".join(parts)
 
 
+#: 1-minute load means further apart than this (runnable processes) make training minutes incomparable
+LOAD_SPREAD = 1.0
+
+
+def load_note(runs, env: str, budget: str) -> str:
+    """A warning under a curves figure whose runs ran under machine loads more than :data:`LOAD_SPREAD` apart:
+    its wall-clock panels then show the machine as much as the algorithms ("" when the loads agree or are not
+    recorded)."""
+    g = runs[(runs["env"] == env) & (runs["budget"] == budget)]
+    load = g["load_1min_mean"].astype(float)
+    if load.notna().sum() < 2 or load.max() - load.min() <= LOAD_SPREAD:
+        return ""
+    parts = [f"{lab} {rows.min():.1f}" + (f"-{rows.max():.1f}" if rows.max() > rows.min() else "")
+             for lab, rows in load.groupby(g["label"]) if rows.notna().any()]
+    return (f"⚠ The wall-clock panels (bottom row) mix runs under different machine loads (1-minute load means: "
+            f"{'; '.join(parts)}): minutes compare only between runs at similar loads; the step panels (top row) "
+            "do not depend on the load.\n")
+
+
 def plot_curves(ev, env: str, budget: str, path: Path, thesis_dir: Path | None, thesis_key: str | None,
                 colors: dict | None = None) -> Path:
     """HV / EUM / sparsity versus steps (top) and training minutes (bottom), mean and 95% CI over seeds.
@@ -398,7 +417,9 @@ def build_report(dirs: str | Path | list, out: str | Path | None = None, thesis_
             c = plot_curves(ev, env, budget, out / f"curves_{tag}.png", thesis, env_cfg.get(env, {}).get("thesis_curves"),
                             colors)
             f = plot_best_fronts(ev, env, budget, out / f"front_{tag}.png", colors)
-            parts += [f"### {env}, {budget}", "", f"![curves]({c.name})", "", f"![fronts]({f.name})", ""]
+            note = load_note(runs, env, budget)
+            parts += [f"### {env}, {budget}", "", f"![curves]({c.name})", ""] + ([note] if note else []) \
+                + [f"![fronts]({f.name})", ""]
         parts += [candidates_note(ev, budget), summary_table(rules, runs, budget),
                   paired_table(rules, budget, tuple(focus), family=family, runs=runs),
                   runs_table(ev, runs, budget, rules)]

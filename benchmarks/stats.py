@@ -109,7 +109,8 @@ def fieller_ratio(a, b, level: float = 0.95) -> Paired:
 
     The interval holds the R with |mean(a) - R mean(b)| <= t * se(a - R b), se from the paired
     per-seed values; it is unbounded (reported as infinite, "not established") when mean(b) is not
-    clearly away from 0.
+    clearly away from 0. For nonnegative A and positive B values (hypervolumes) its lower bound is cut at 0, the
+    smallest ratio such means can have (the cut interval keeps the coverage of the uncut one).
     """
     a, b = np.asarray(a, float), np.asarray(b, float)
     n = a.size
@@ -125,6 +126,8 @@ def fieller_ratio(a, b, level: float = 0.95) -> Paired:
         return Paired("ratio", float(ma / mb), float("-inf"), float("inf"), n, p, float(mb))
     disc = max(qb * qb - 4 * qa * qc, 0.0)
     lo, hi = sorted(((-qb - np.sqrt(disc)) / (2 * qa), (-qb + np.sqrt(disc)) / (2 * qa)))
+    if (a >= 0).all() and (b > 0).all():
+        lo = max(lo, 0.0)  # a ratio of nonnegative means is >= 0: the interval cut to where the ratio can lie
     return Paired("ratio", float(ma / mb), float(lo), float(hi), n, p, float(mb))
 
 

@@ -144,8 +144,8 @@ def _p(x: float) -> str:
 def paired_table(rules, budget: str, focus_algos: tuple = ("emos",), family: Family | None = None,
                  runs=None) -> str:
     """Per-seed paired comparisons (same env, same seed) of every focus algorithm (label of an ``algo`` in
-    ``focus_algos``; a later one's labels are not paired again with an earlier one's) against every other
-    algorithm on the benchmark's protocol (raw-obs rows excluded), under both archive rules; rows of ``family``
+    ``focus_algos``) against every other algorithm, each pair of labels once (A: the earlier focus algorithm, among
+    one algorithm's labels the family's EMOS label, then its control's, then by name) on the benchmark's protocol (raw-obs rows excluded), under both archive rules; rows of ``family``
     (the primary comparisons) carry their Holm-corrected verdict, every other row is exploratory. With ``runs``
     (the run table) a pair whose mean training steps differ by more than :data:`EQUAL_BUDGET_TOLERANCE` has its
     verdict flagged as an unequal-budget comparison."""
@@ -168,10 +168,13 @@ def paired_table(rules, budget: str, focus_algos: tuple = ("emos",), family: Fam
         # the label's place in focus_algos (len(focus_algos): not a focus label)
         rank = {lab: next((i for i, x in enumerate(focus_algos) if x in algos[lab]), len(focus_algos))
                 for lab in labels}
-        focus = [lab for lab in labels if rank[lab] < len(focus_algos)]
+        # each pair once: side A is the earlier label in this order (focus rank, then the family's EMOS label,
+        # then its control's, then by name), so a later focus algorithm's labels skip the pairs shown before
+        order = sorted(labels, key=lambda lab: (rank[lab], lab != family.emos, lab != family.control, lab))
+        focus = [lab for lab in order if rank[lab] < len(focus_algos)]
         for rule in RULES:
-            for a in focus:  # a later focus algorithm's labels skip the pairs an earlier one's already show
-                for b in [lab for lab in labels if lab != a and rank[lab] >= rank[a]]:
+            for a in focus:
+                for b in order[order.index(a) + 1:]:
                     flag = ""
                     if runs is not None:
                         sa, sb = (mean_train_steps(runs, ge[ge["label"] == lab]["run_id"]) for lab in (a, b))

@@ -1,6 +1,6 @@
 """The paired table's side A (benchmarks/tables.py ``focus_algos``, the manifest's ``focus``): EMOS's labels by
-default, and with ``focus = ["emos", "moppo-indep"]`` the controls paired with each other too (both ways, as EMOS's
-labels are), not again with EMOS's labels."""
+default, and with ``focus = ["emos", "moppo-indep"]`` the controls paired with each other too, not again with EMOS's
+labels; every pair of labels once."""
 
 import json
 
@@ -58,7 +58,10 @@ def test_by_default_only_emos_labels_are_side_a(tmp_path):
     md = (build_report(_store(tmp_path), tmp_path / "rep", thesis_dir=tmp_path / "none") / "report.md").read_text()
     pairs = _pairs(md)
     assert {a for a, _ in pairs} == {"EMOS[a]", "EMOS[b]"}
-    assert ("MOPPO-indep[a]", "MOPPO-indep[b]") not in pairs and len(pairs) == 6
+    assert ("MOPPO-indep[a]", "MOPPO-indep[b]") not in pairs and len(pairs) == 5
+    # EMOS's two labels are paired once, not both ways
+    assert ("EMOS[a]", "EMOS[b]") in pairs and ("EMOS[b]", "EMOS[a]") not in pairs
+    assert len({frozenset(p) for p in pairs}) == len(pairs)
 
 
 def test_a_second_focus_algorithm_pairs_the_controls_with_each_other(tmp_path):
@@ -66,12 +69,20 @@ def test_a_second_focus_algorithm_pairs_the_controls_with_each_other(tmp_path):
                        focus=("emos", "moppo-indep"))
     md = (out / "report.md").read_text()
     pairs = _pairs(md)
-    # EMOS's six pairs, then the controls' pair both ways: not again against EMOS's labels
-    assert len(pairs) == 8 and pairs[-2:] == [("MOPPO-indep[a]", "MOPPO-indep[b]"), ("MOPPO-indep[b]", "MOPPO-indep[a]")]
+    # EMOS's five pairs, then the controls' pair once: not again against EMOS's labels
+    assert len(pairs) == 6 and pairs[-1] == ("MOPPO-indep[a]", "MOPPO-indep[b]")
     row = next(line for line in md.splitlines() if "| MOPPO-indep[a] | MOPPO-indep[b] |" in line and "| hypervolume |" in line)
     # HV means 11,000 / 10,000, the denominator without variance: ratio 1.10, Fieller interval (t_2 = 4.303,
     # standard error of the numerator's mean 1000 / sqrt(3)) 1.10 +- 4.303 * 577.35 / 10,000 = [0.85, 1.35]
     assert "| ratio 1.10 | [0.85, 1.35] | not established |" in row
+
+
+def test_the_default_label_is_side_a_of_its_pairs_with_labels_of_its_own_algorithm(tmp_path):
+    md = (build_report(_store(tmp_path), tmp_path / "rep", thesis_dir=tmp_path / "none", emos="EMOS[b]",
+                       control="MOPPO-indep[b]", focus=("emos", "moppo-indep")) / "report.md").read_text()
+    pairs = _pairs(md)
+    assert pairs[0] == ("EMOS[b]", "EMOS[a]") and ("EMOS[b]", "MOPPO-indep[b]") in pairs
+    assert ("EMOS[a]", "EMOS[b]") not in pairs and pairs[-1] == ("MOPPO-indep[b]", "MOPPO-indep[a]")
 
 
 def _manifest(tmp_path, focus: str):

@@ -235,3 +235,19 @@ def test_figures_keep_each_colour_draw_single_evaluations_say_what_is_drawn_and_
     assert "737 |" in emos_row and "⚠" not in emos_row
     paired = next(ln for ln in md.splitlines() if "| hypervolume | EMOS | Control |" in ln)
     assert "⚠ unequal budgets: EMOS 737, Control 491 train steps |" in paired
+
+
+def test_the_wall_clock_panels_are_flagged_when_their_runs_ran_under_different_loads():
+    import pandas as pd
+
+    from benchmarks.report import load_note
+
+    def runs(loads):
+        return pd.DataFrame({"env": "e", "budget": "steps1000", "label": ["A", "A", "B"],
+                             "load_1min_mean": loads})
+
+    assert load_note(runs([2.0, 2.4, 3.0]), "e", "steps1000") == ""  # 1.0 apart: not more than LOAD_SPREAD
+    note = load_note(runs([2.0, 2.4, 3.5]), "e", "steps1000")
+    assert "A 2.0-2.4; B 3.5" in note and "different machine loads" in note
+    assert load_note(runs([2.0, float("nan"), float("nan")]), "e", "steps1000") == ""  # one recorded load
+    assert load_note(runs([2.0, 2.4, 3.5]), "e", "steps2000") == ""  # another budget's runs

@@ -28,6 +28,17 @@ def test_fieller_ratio_hand_computed():
     assert r.high == np.inf and r.verdict == "not established"
 
 
+def test_fiellers_lower_bound_is_cut_at_zero_for_nonnegative_values():
+    # B constant at 10, A = 0, 10, 20 (mean 10, sd 10): (10 -+ 4.303 * 10 / sqrt(3)) / 10 = [-1.484, 3.484],
+    # cut to [0, 3.484]: a ratio of nonnegative means cannot be negative
+    p = fieller_ratio([0.0, 10.0, 20.0], [10.0, 10.0, 10.0])
+    assert p.estimate == pytest.approx(1.0)
+    assert (p.low, p.high) == (0.0, pytest.approx(1 + 4.302653 / np.sqrt(3), rel=1e-5))
+    # a negative A value (a difference-like quantity): the interval is left as Fieller's
+    q = fieller_ratio([-10.0, 10.0, 30.0], [10.0, 10.0, 10.0])
+    assert q.low == pytest.approx(1 - 4.302653 * 20 / np.sqrt(3) / 10, rel=1e-5) and q.low < 0
+
+
 def test_compare_uses_a_ratio_only_for_hypervolume_away_from_zero():
     assert compare("hypervolume", [3.0, 4.0], [1.0, 2.0]).kind == "ratio"
     assert compare("hypervolume", [3.0, 4.0], [0.0, 2.0]).kind == "difference"  # a B value at 0
