@@ -109,6 +109,15 @@ def tuned_variants(config_dir: Path | None = None, defined: dict | None = None) 
     return variants
 
 
+#: the value a TOML file writes for Python's None (TOML has no null), e.g. ``eval_horizon = "none"``
+NONE_VALUE = "none"
+
+
+def with_none(params: dict) -> dict:
+    """``params`` with every :data:`NONE_VALUE` string (at any depth) replaced by None."""
+    return {k: with_none(v) if isinstance(v, dict) else (None if v == NONE_VALUE else v) for k, v in params.items()}
+
+
 def variant_bases(base: str | list[str]) -> list[str]:
     """The base algorithms of a variant: its ``base`` (one name, or a list for a variant shared by several)."""
     return [base] if isinstance(base, str) else list(base)
@@ -153,7 +162,7 @@ def resolve_algo(name: str, preset: str | None = None, overrides: dict | None = 
     merged = _merge(merged, overrides.get(base, {}))
     if variant:
         merged = _merge(merged, overrides.get(name, {}))
-    merged = complete_named_learner(merged, name, base)
+    merged = complete_named_learner(with_none(merged), name, base)
     train, bench = merged.pop("train", {}), merged.pop("bench", {})
     return AlgoSpec(base, variant, merged, train, bench)
 

@@ -77,9 +77,17 @@ def test_the_default_evaluates_as_lean_eval_3ep_h700_and_full_eval_as_the_former
     assert config("emos") == config("emos@lean-eval-3ep-h700")
     default, former = config("emos"), config("emos@full-eval")
     assert {k: (former[k], v) for k, v in default.items() if former[k] != v} == {
-        "finetune_updates_statistics": (True, False), "eval_horizon": (1000, 700), "num_eval_episodes": (5, 3)}
+        "finetune_updates_statistics": (True, False), "eval_horizon": (None, 700), "num_eval_episodes": (5, 3)}
     assert (EMOSConfig.finetune_updates_statistics, EMOSConfig.eval_horizon, EMOSConfig.num_eval_episodes) == \
         (False, 700, 3)
+
+
+def test_none_in_a_toml_file_is_pythons_none_at_any_depth():
+    from benchmarks.config import with_none
+
+    assert with_none({"eval_horizon": "none", "learner": {"target_kl": "none", "lr": 3e-4}, "name": "x"}) == \
+        {"eval_horizon": None, "learner": {"target_kl": None, "lr": 3e-4}, "name": "x"}
+    assert resolve_algo("emos@full-eval", "m1").params["eval_horizon"] is None
 
 
 def test_env_protocol_presets():
