@@ -145,10 +145,11 @@ def paired_table(rules, budget: str, focus_algos: tuple = ("emos",), family: Fam
                  runs=None) -> str:
     """Per-seed paired comparisons (same env, same seed) of every focus algorithm (label of an ``algo`` in
     ``focus_algos``) against every other algorithm, each pair of labels once (A: the earlier focus algorithm, among
-    one algorithm's labels the family's EMOS label, then its control's, then by name) on the benchmark's protocol (raw-obs rows excluded), under both archive rules; rows of ``family``
-    (the primary comparisons) carry their Holm-corrected verdict, every other row is exploratory. With ``runs``
-    (the run table) a pair whose mean training steps differ by more than :data:`EQUAL_BUDGET_TOLERANCE` has its
-    verdict flagged as an unequal-budget comparison."""
+    one algorithm's labels the family's EMOS label, then its control's, then by name) on the benchmark's protocol
+    (raw-obs rows excluded), under both archive rules; rows of ``family`` (the primary comparisons) carry their
+    Holm-corrected verdict, every other row is exploratory. With ``runs`` (the run table) a pair whose mean training
+    steps differ by more than :data:`EQUAL_BUDGET_TOLERANCE` has its verdict flagged as an unequal-budget
+    comparison."""
     g = _rules_at(rules, budget)
     g = g[g["protocol"] != NO_POPULATION]
     family = family if family is not None else build_family(rules)
@@ -168,8 +169,7 @@ def paired_table(rules, budget: str, focus_algos: tuple = ("emos",), family: Fam
         # the label's place in focus_algos (len(focus_algos): not a focus label)
         rank = {lab: next((i for i, x in enumerate(focus_algos) if x in algos[lab]), len(focus_algos))
                 for lab in labels}
-        # each pair once: side A is the earlier label in this order (focus rank, then the family's EMOS label,
-        # then its control's, then by name), so a later focus algorithm's labels skip the pairs shown before
+        # each pair once, side A the earlier label of this order
         order = sorted(labels, key=lambda lab: (rank[lab], lab != family.emos, lab != family.control, lab))
         focus = [lab for lab in order if rank[lab] < len(focus_algos)]
         for rule in RULES:
